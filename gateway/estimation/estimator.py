@@ -179,6 +179,11 @@ class AngleEstimator:
         self._anchor_var = 0.0
         self._rest_recent: deque[np.ndarray] = deque()
         self._rebound_sd = 0.0
+        # A rest's samples are applied a block at a time (`_flush_rest`): count, span, sums
+        self._blk_n = 0
+        self._blk_dt = 0.0
+        self._blk_gz = 0.0
+        self._blk_max = 1
         if estimator == "product":
             self._init_product(p_false)
         else:
@@ -241,6 +246,10 @@ class AngleEstimator:
         # ZUPT resolution: what the detector cannot tell from zero over its window.
         self._zupt_omega_sd = math.sqrt(n.gyro_var[2] / self.detector.n) * DEG
         self._zupt_alpha_sd = math.sqrt(n.acc_var[0] / self.detector.n) * G0 / self.radius_m
+        # At rest nothing the filter tracks moves faster than the stillness window resolves: the
+        # still samples of one window are applied as one (docs/performance.md: most of a door's
+        # samples are at rest, and their per-sample steps were most of a worker's CPU).
+        self._blk_max = self.detector.n
 
     def _init_thesis(self, p_false: float) -> None:
         n = self.noise
@@ -294,9 +303,24 @@ class AngleEstimator:
         ringing = ts.t_s <= self._ring_until
         still = self.detector.update(acc, gz, ekf.x[BG] / DEG, ekf.P[BG, BG] / DEG**2)
         still = still and not (acc_sat or gyro_sat or ringing)
+        quiet = self.detector.acc_quiet
+        # A door's still sample after a still one joins the rest's block. Not a window's: its
+        # gravity at rest is an angle measurement, and one update per block from the mean taught
+        # k far less than the per-sample updates did (2 % scale: learned 0.8 % instead of 2.3 %).
+        block = still and self._was_still and dt > 0 and self.kind == "door"
+        if not block:
+            self._flush_rest()
         if self.kind == "door":
             self._rest_average(ts.t_s, acc, still)
-        if ringing:
+        if block:
+            if quiet:
+                self._acc_blocked = False
+            self._blk_n += 1
+            self._blk_dt += dt
+            self._blk_gz += gz
+            if self._blk_n >= self._blk_max:
+                self._flush_rest()
+        elif ringing:
             self._acc_blocked = True
             # The samples alias the leaf's vibration: integrate nothing, hold the rigid rate near 0.
             ekf.step(dt, None, None)
@@ -318,7 +342,6 @@ class AngleEstimator:
             # (variance within its noise). A window's quiet accelerometer is believed even against
             # the state (gravity is the angle: then the state is what is wrong); a door's carries
             # only the tilt's weak angle information and stays gated.
-            quiet = self.detector.acc_quiet
             if quiet or (self._acc_blocked and self._probe_agrees()):
                 self._acc_blocked = False
             force = quiet and self.kind == "window"
@@ -326,14 +349,9 @@ class AngleEstimator:
             ekf.motion_var = 0.0 if self._was_still else self._motion_var
             ekf.step(dt, gz * DEG, (acc[0], acc[1]) if use_acc else None, mode, at_rest=self._was_still)
         self._was_still = still
-        if still:
+        if still and not block:
             ekf.learn_calibration = True
-            # A window's ZUPT keeps teaching its calibration (its gravity is the angle at rest; held
-            # out, the quick bench's bottom-hinged 60-90 deg openings lost 0.7 deg); a door's does not.
-            ekf.zero_velocity(self._zupt_omega_sd, self._zupt_alpha_sd, learn=self.kind == "window")
-            if ekf.x[TH] < 0.0:  # the leaf cannot be beyond its stop
-                ekf.set_angle(0.0, math.radians(FRAME_SD_DEG))
-            ekf.symmetrize()
+            self._rest_constraints()
         # theta(t) = theta(t - tau_g) + tau_g omega (the rate is reported as the gyro saw it)
         lead = 0.0 if still or ringing else self._lead_s
         p = ekf.P
@@ -344,6 +362,32 @@ class AngleEstimator:
             math.sqrt(max(var, 0.0)) / DEG, bool(still), bool(acc_sat or gyro_sat),
             bool(ekf.acc_rejected), bool(gap), bool(ringing),
         )
+
+    def _rest_constraints(self) -> None:
+        """After a still sample (or block): zero velocity, the frame stop."""
+        ekf = self.ekf
+        # A window's ZUPT keeps teaching its calibration (its gravity is the angle at rest; held
+        # out, the quick bench's bottom-hinged 60-90 deg openings lost 0.7 deg); a door's does not.
+        ekf.zero_velocity(self._zupt_omega_sd, self._zupt_alpha_sd, learn=self.kind == "window")
+        if ekf.x[TH] < 0.0:  # the leaf cannot be beyond its stop
+            ekf.set_angle(0.0, math.radians(FRAME_SD_DEG))
+        ekf.symmetrize()
+
+    def _flush_rest(self) -> None:
+        """Apply a door rest's pending block of still samples (`HingeEKF.rest_block`), then the rest
+        constraints once."""
+        m = self._blk_n
+        if m == 0:
+            return
+        ekf = self.ekf
+        ekf.rest_block(self._blk_dt, self._blk_gz / m * DEG, m)
+        self._blk_n, self._blk_dt, self._blk_gz = 0, 0.0, 0.0
+        self._rest_constraints()
+
+    def flush(self) -> None:
+        """Bring the filter's state up to the last sample (a rest's pending block applied)."""
+        if self.mode == "product":
+            self._flush_rest()
 
     def _rest_average(self, t_s: float, acc: np.ndarray, still: bool) -> None:
         """A door's accelerometer over the first `_rest_average_s` of each rest, applied once as its mean.
@@ -386,6 +430,7 @@ class AngleEstimator:
             self._rest_n += 1
 
     def _apply_rest_mean(self) -> None:
+        self._flush_rest()
         n = self._rest_n
         self._rest_t0 = math.inf
         if n < self.detector.n:
@@ -444,6 +489,7 @@ class AngleEstimator:
             raise ValueError(f"rezero needs a finite angle and positive sigma, not {angle_deg}, {sigma_deg}")
         # The verdict is authoritative (it exists because errors pile up where the filter may be
         # overconfident): the angle is reset to it, not fused, and decorrelated from the rest.
+        self.flush()
         if self.mode == "product":
             self.ekf.reset_angle(math.radians(angle_deg), math.radians(sigma_deg))
         else:
@@ -458,6 +504,7 @@ class AngleEstimator:
 
     def state(self) -> dict[str, Any]:
         """JSON-able filter state for the worker to persist (the stillness window is not kept)."""
+        self.flush()
         if self.mode == "product":
             x, p = self.ekf.x, self.ekf.P
             extra: dict[str, Any] = {}
@@ -481,6 +528,7 @@ class AngleEstimator:
             self.drift.bias_dps = float(state.get("bias_dps", 0.0))
         if x.size != target_x.size or p.shape != target_p.shape or not np.all(np.isfinite(p)):
             raise ValueError(f"state has x of {x.size} and P of {p.shape}; expected {target_x.size}")
+        self._blk_n, self._blk_dt, self._blk_gz = 0, 0.0, 0.0  # a pending block is of another state
         target_x[...] = x.reshape(target_x.shape)
         target_p[...] = p
         last = state.get("last_t_s")

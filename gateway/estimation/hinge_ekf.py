@@ -356,6 +356,28 @@ class HingeEKF:
             self._update(ph, s, nu)
         return applied
 
+    def rest_block(self, duration_s: float, gz_mean: float, samples: int) -> None:
+        """`samples` still samples over `duration_s` at once: what their steps would do, collapsed.
+
+        At rest omega = alpha = 0 (the ZUPT after each sample pins them to the detector's
+        resolution), so theta does not move and the jerk noise the steps would add is taken back by
+        each ZUPT; what is left is the random walks over the whole span and the gyro, which then
+        reads its bias alone: mean(gyro_z) = b + noise of variance r_gyro / samples (m independent
+        samples of b). The bias update reaches theta through their correlation (what the swing
+        integrated with the old bias), exactly as the per-sample updates do. A mean beyond the gate
+        is not a rest (the caller's detector would have ended it) and is left out.
+        """
+        if samples < 1 or not duration_s > 0:
+            return
+        p = self.P
+        p[self._walk, self._walk] += self._walk_q * duration_s
+        nu = gz_mean - self.x[BG]
+        r = self.r_gyro / samples
+        s = p[BG, BG] + r
+        self.gyro_nis = nu * nu / s
+        if self.gyro_nis <= self.gyro_gate:
+            self._update(p[:, BG].copy(), s, nu)
+
     def zero_velocity(self, omega_sd: float, alpha_sd: float, learn: bool = True) -> None:
         """ZUPT: the leaf is still, omega = 0 and alpha = 0 within the detector's resolution.
 
