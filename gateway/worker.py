@@ -55,6 +55,11 @@ from sensors.link import LinkState, SerialLink
 from sensors.protocol.commands import encode_command
 from sensors.samples import Hello, TimedSample
 
+# A door's samples reach the pipeline in batches this long (`SerialLink(batch_s=...)`): a worker
+# woken for every sample ran it on cold caches, at 3-4x the CPU per sample (docs/performance.md).
+# The batch is added to an event's latency; 20 ms leaves 30 of the 50 ms p99 budget (issue 9) to
+# the pipeline, Zenoh and the aggregator.
+READ_BATCH_S = 0.02
 TICK_S = 0.1  # longest wait for board data: timers, queries and the heartbeat run at least this often
 HOUSEKEEPING_S = 0.05  # link health, timers and the state snapshot: at most this often (not per sample)
 HEARTBEAT_S = 0.25  # the supervisor wants one at least every 0.5 s
@@ -205,7 +210,8 @@ class DoorWorker:
         # The link's reader thread, not inline reads: when this loop is starved (an overloaded
         # gateway) the thread keeps emptying the port into the link's queue, so samples are late
         # rather than lost in a full kernel buffer; inline saved no measurable CPU (docs/performance.md).
-        self.link = SerialLink(port, self.door.baud)
+        # Samples come in batches of READ_BATCH_S: one wake-up of each thread per batch.
+        self.link = SerialLink(port, self.door.baud, batch_s=READ_BATCH_S)
 
     def _pipeline(self, calibration: CalibrationDocument | None, *, at_frame: bool = True) -> DoorPipeline:
         config = DoorConfig(kind=self.door.kind, radius_m=self.door.radius_m, axis_map=self.door.axis_map,

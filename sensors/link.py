@@ -12,11 +12,18 @@ would be when the recording of the same bytes is replayed, and the host time bas
 The raw bytes are handed to an optional `raw_tap` before decoding; that is how `record` keeps
 lines the decoder drops (a recording is evidence).
 
-Inline mode (`inline=True`, the door worker's): a POSIX port's bytes are read by `read()` itself,
-on the consumer's thread, so a sample costs one wake-up on its way to the estimator instead of two
-(reader thread, then consumer) and no hand-over between threads. The background thread still
-opens the port, asks HELLO, and closes, backs off and reconnects when `read()` meets a failure;
-other ports (`loop://`, `socket://`) and files are read by the thread as always.
+Batches (`batch_s`, the door worker's): after each read of a POSIX port the reader thread lets
+the port fill for `batch_s` before it reads again (the kernel's buffer holds seconds of a board's
+lines), so the thread and the consumer wake once per batch instead of once per line. A sample
+then waits up to `batch_s` more; in exchange its processing runs with the batch's others on warm
+caches (docs/performance.md: a worker woken for every sample spent 3-4x the CPU per sample).
+
+Inline mode (`inline=True`): a POSIX port's bytes are read by `read()` itself, on the consumer's
+thread, so a sample costs one wake-up on its way to the estimator instead of two (reader thread,
+then consumer) and no hand-over between threads. The background thread still opens the port, asks
+HELLO, and closes, backs off and reconnects when `read()` meets a failure; other ports (`loop://`,
+`socket://`) and files are read by the thread as always. The worker does not use it: when its loop
+is starved, samples wait in the port and are lost when it overflows (docs/performance.md).
 
 Overflow policy: the queue between the reader thread and `read()` is bounded (`queue_size`
 messages). For a live port the oldest message is dropped and counted under `queue_overflow`
@@ -57,6 +64,7 @@ Message = TimedSample | Hello | Comment | Reply
 
 QUEUE_OVERFLOW = "queue_overflow"  # the link's own drop reason, next to the decoder's and timebase's
 READ_CHUNK = 4096
+MAX_BATCH_S = 0.5  # well inside what a port's kernel buffer holds of a board's lines
 FD_WAIT_S = 1.0  # a descriptor reader's longest sleep: close() wakes it at once (the abort pipe)
 _RETRY_ERRNOS = (errno.EAGAIN, errno.EALREADY, errno.EWOULDBLOCK, errno.EINPROGRESS, errno.EINTR)
 FILE_LINE_MAX = 512  # a recording is read in pieces no longer than this (pacing granularity)
@@ -160,6 +168,7 @@ class SerialLink:
         decoder: StreamDecoder | None = None,
         timebase: Timebase | None = None,
         inline: bool = False,
+        batch_s: float = 0.0,
     ) -> None:
         if not isinstance(port, str) or not port:
             raise ValueError(f"serial link: port must be a non-empty path or URL, not {port!r}")
@@ -172,6 +181,8 @@ class SerialLink:
                 f"serial link {port}: need 0 < backoff_min_s <= backoff_max_s, got {backoff_min_s}, "
                 f"{backoff_max_s}"
             )
+        if not (isinstance(batch_s, int | float) and 0.0 <= batch_s <= MAX_BATCH_S):
+            raise ValueError(f"serial link {port}: batch_s must lie in [0, {MAX_BATCH_S}] s, not {batch_s!r}")
         if file_speed is not None and not file_speed > 0:
             raise ValueError(f"serial link {port}: file_speed must be positive or None, not {file_speed}")
         self.port = port
@@ -188,6 +199,7 @@ class SerialLink:
         self._stream = BoardStream(decoder, timebase)
         self._is_file = _is_regular_file(port)
         self._inline = inline
+        self._batch_s = float(batch_s)
         # Inline mode: the open port's (fd, abort pipe) lent to read(), the error read() met, and
         # how many read() calls are in a select on it (close() waits for them before closing it).
         self._lent: tuple[int, int] | None = None
@@ -380,10 +392,13 @@ class SerialLink:
         if self._inline:
             self._lend(fd, abort)
             return
+        batch = self._batch_s
         while not self._stop.is_set():
             data = _read_fd(fd, abort, FD_WAIT_S)
             if data:
                 self._ingest(data, blocking=False)
+                if batch and _aborted(abort, batch):
+                    return
 
     def _lend(self, fd: int, abort: int) -> None:
         """Inline mode: the consumer's `read()` reads the port until it fails (raised here, so the
@@ -601,6 +616,20 @@ def _read_fd(fd: int, abort: int, timeout: float) -> bytes | None:
             "device reports readiness to read but returned no data "
             "(device disconnected or multiple access on port?)")
     return data
+
+
+def _aborted(abort: int, timeout: float) -> bool:
+    """Sleep up to `timeout` s unless close() writes to pyserial's abort pipe (True then)."""
+    try:
+        ready, _, _ = select.select([abort], [], [], timeout)
+    except OSError as exc:
+        if exc.errno in _RETRY_ERRNOS:
+            return False
+        raise serial.SerialException(f"wait failed: {exc}") from exc
+    if ready:
+        os.read(abort, 1000)
+        return True
+    return False
 
 
 def _is_regular_file(path: str) -> bool:
