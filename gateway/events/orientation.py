@@ -32,6 +32,7 @@ TAMPER_DEG = 10.0
 # angle (up to 2 x 40 x sqrt 2 mg), sensitivity ±2 % on two axes, temperature drift (35 mg).
 GRAVITY_TOL_G = 0.2
 HOLD_S = 2.0  # the mismatch must hold at rest this long (a board still lying, not one still window)
+JUDGE_PER_WINDOW = 8  # the window is judged this often per window length: HOLD_S is 16 judgements
 
 
 def polar_deg(v: tuple[float, float, float] | list[float]) -> float:
@@ -50,6 +51,8 @@ class AttitudeWatch:
         dof = self.n - 1
         # a window's sample variance over the calibrated one: chi2(dof)/dof, its upper bound
         self._ratio = chi2_threshold(dof, P_MOVING) / dof
+        self._judge_every = max(1, self.n // JUDGE_PER_WINDOW)
+        self._since_judged = 0
         self._ref = (*self.rest, *(float(v) for v in noise.gyro_offset))
         self._win: deque[tuple[float, ...]] = deque()
         self._sum = [0.0] * 6
@@ -79,6 +82,12 @@ class AttitudeWatch:
                 self._sq[i] -= v * v
         if len(self._win) < self.n:
             return
+        # The sums follow every sample; the verdict needs no more than a few per window (a
+        # board's attitude holds for seconds before it counts), and was most of this call's cost.
+        self._since_judged += 1
+        if self._since_judged < self._judge_every:
+            return
+        self._since_judged = 0
         self.still = self._is_still()
         if not self.still:
             self._tamper_since = self._gravity_since = self._gravity_ok_since = None
