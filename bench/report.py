@@ -47,7 +47,7 @@ SECTIONS = (
     Section("faults", "Faults (issue 9, item 3)", f"nice -n 5 {PY} bench/faults.py --loops 5",
             "Events lost = journaled ids a subscriber with history and recovery never received."),
     Section("gateways", "Two gateways, one router, one aggregator (issue 9, item 2)",
-            f"nice -n 5 {PY} bench/gateways.py --down 3 --cut 10", ""),
+            f"nice -n 10 {PY} bench/gateways.py --netns --down 3 --cut 10", ""),
     Section("soak_offline", "Soak: 24 simulated hours of office-day, offline path (issue 9, item 4)",
             f"nice -n 10 {PY} bench/soak.py offline --hours 24 --odr 52 --seed 7", ""),
     Section("soak_live", "Soak: the live daemon at accelerated time (issue 9, item 4)",
