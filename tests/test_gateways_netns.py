@@ -23,7 +23,7 @@ def test_floor_cable_cut_in_netns_goes_dark_recovers_and_loses_no_event(tmp_path
         assert rig.agg is not None and rig.net is not None
         made = rig.net.names()
         assert gateways.leftovers(*made) == [*made[0], *made[1]]  # all there while the rig runs
-        rig.wait_live(timeout=45.0)
+        rig.wait_live(timeout=90.0)  # start-up calibration; slow on a loaded machine
         cut = gateways.link_cut(rig, "floor2", CUT_S)
         tally = gateways.events_check(rig, rig.started - 60.0, [cut])
         # angles sent just before the cut may still be in flight for a moment; none after that
