@@ -13,8 +13,11 @@ over every estimate, and at rest), closings the simulator made against `closed` 
 
 `live`: the real daemon with the port `sim:office-day?seed=S&speed=X` (the virtual board in the
 worker, accelerated), a subscriber with history and recovery: the worker's RSS over time, the
-angle error of every received angle against the same simulation re-run here from the seed, and the
-door's journal against what the subscriber got (events lost).
+angle error of every received angle against the truth of the sample it was computed at (the board's
+own day re-simulated here from the seed in the board's steps, matched by unwrapped t_us), `closed`
+events paired with the simulator's closings by board time, hours counted in board time, how far the
+board fell behind its schedule, the link's lost samples, and the door's journal against what the
+subscriber got (events lost).
 
 Memory "flat" = the last hour's RSS minus the first full hour's. CI runs neither (they take
 minutes); tests/test_faults*.py cover the fault paths quickly.
@@ -23,6 +26,7 @@ minutes); tests/test_faults*.py cover the fault paths quickly.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
@@ -143,7 +147,68 @@ def offline(hours: float, odr: float, seed: int) -> list[dict[str, Any]]:
     return rows
 
 
+WRAP_US = 1 << 32  # the board's t_us is a 32-bit µs counter (wraps every 71.6 min)
+
+
+def unwrap_near(t_us: int, ref: int) -> int:
+    """The unwrapped board time nearest `ref` whose low 32 bits are `t_us`."""
+    return t_us + round((ref - t_us) / WRAP_US) * WRAP_US
+
+
+class BoardTruth:
+    """The live board's own day, re-simulated hour by hour: the virtual board advances its
+    `Simulation` in steps of `sim_step_s` board seconds, and the simulator is not invariant to how
+    its time is cut into `run()` calls (the sensor-noise stream feeds the timestamp jitter too, and the
+    closer's viscosity follows the temperature once per physics block), so only the same steps give
+    the same samples, t_us and leaf. Times are unwrapped (int64 µs) so hours compare and sort."""
+
+    def __init__(self, seed: int, odr: float) -> None:
+        from sensors.virtual_board import VirtualBoard
+
+        self.step_s = float(inspect.signature(VirtualBoard).parameters["sim_step_s"].default)
+        self.sim = Simulation(scenarios()["office-day"], seed=seed, odr_hz=odr)
+        self.last_us = 0  # unwrapped t_us of the last sample simulated
+
+    def hour(self) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """(unwrapped t_us, true angle, unwrapped impact t_us of each closing) of the next hour."""
+        t_parts: list[np.ndarray] = []
+        a_parts: list[np.ndarray] = []
+        impacts: list[tuple[int, int]] = []  # (wrapped impact t_us, samples of the hour so far)
+        n = 0
+        for _ in range(round(3600.0 / self.step_s)):
+            c = self.sim.run(self.step_s)
+            t_parts.append(c.t_us)
+            a_parts.append(c.angle_deg)
+            n += len(c.t_us)
+            impacts += [(e["t_impact_us"], n) for e in c.events.get("closings", [])]
+        raw = np.concatenate(t_parts).astype(np.int64)
+        wraps = np.concatenate(([0], np.cumsum(np.diff(raw) < 0)))
+        t = raw + (unwrap_near(int(raw[0]), self.last_us) - raw[0]) + wraps * WRAP_US
+        self.last_us = int(t[-1])
+        # A closing is reported by the run() that passed its impact: unwrap it near that call's samples.
+        return t, np.concatenate(a_parts), [unwrap_near(u, int(t[max(n - 1, 0)])) for u, n in impacts]
+
+
+def match_closings(impacts: list[int], closed_us: list[int], window_us: int) -> tuple[int, list[int]]:
+    """Pair each `closed` event (unwrapped t_us) with the nearest unpaired simulated impact within
+    `window_us`; returns (closings paired, the `closed` times paired with none)."""
+    free = sorted(impacts)
+    paired, extra = 0, []
+    for t in sorted(closed_us):
+        near = min(free, key=lambda i: abs(i - t), default=None)
+        if near is not None and abs(near - t) <= window_us:
+            free.remove(near)
+            paired += 1
+        else:
+            extra.append(t)
+    return paired, extra
+
+
 def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, Any]]:
+    """Every received angle is compared with the truth of the very sample it was computed at (same
+    unwrapped t_us), and hours are the board's hours, not the host's: the daemon starts seconds
+    (x speed) after this process, and at 30x a verdict published at the host's hour boundary can
+    belong to either board hour."""
     import zenoh
 
     from gateway import bus, keys
@@ -162,7 +227,12 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
         proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(cfg)],
                                 stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
         lock = threading.Lock()
-        angles: list[tuple[int, float, bool]] = []
+        angles: list[tuple[int, float, bool]] = []  # (unwrapped t_us, angle, still), in arrival order
+        newest = [0]  # newest unwrapped t_us received
+        # How far the received board time fell behind speed x the host's time since the first angle
+        # (the worker, and the virtual board inside it, starved of CPU): board seconds, worst per hour.
+        first: list[tuple[float, int]] = []
+        lag_max = [0.0]
         events: dict[str, dict[str, Any]] = {}
         session = None
         try:
@@ -177,47 +247,86 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
 
             def on_angle(sample: zenoh.Sample) -> None:
                 a = json.loads(sample.payload.to_bytes())
+                now = time.monotonic()
                 with lock:
-                    angles.append((a["t_us"], a["angle_deg"], a["still"]))
+                    newest[0] = t = unwrap_near(a["t_us"], newest[0])
+                    angles.append((t, a["angle_deg"], a["still"]))
+                    if not first:
+                        first.append((now, t))
+                    lag_max[0] = max(lag_max[0], (now - first[0][0]) * speed - (t - first[0][1]) / 1e6)
 
             def on_event(e: dict[str, Any]) -> None:
                 with lock:
-                    events.setdefault(e["id"], e)
+                    if e["id"] not in events:
+                        t = e.get("t_us")
+                        e["_t"] = unwrap_near(t, newest[0]) if isinstance(t, int) else newest[0]
+                        events[e["id"]] = e
 
             subs = [session.declare_subscriber(keys.angle(site, "soak"), on_angle),
                     bus.subscribe_events(session, site, on_event)]
-            wall_hour = 3600.0 / speed
             started = time.time()
-            pid = None
+            truth = BoardTruth(seed, odr)
+            settle_us = round(30e6)  # a verdict comes seconds of board time after its impact
             rows: list[dict[str, Any]] = []
-            truth_sim = Simulation(scenarios()["office-day"], seed=seed, odr_hz=odr)
-            truth = Truth(keep=10**9)
+            lost_before = 0
+            hour_start, pending = 0, 0  # board µs where this hour starts; angles[pending:] unmatched
             for hour in range(1, math.ceil(hours) + 1):
-                time.sleep(max(0.0, started + hour * wall_hour - time.time()))
+                t_true, a_true, impacts = truth.hour()
+                hour_end = int(t_true[-1])
+                # Wait for the board to pass the hour (and its last closing to be decided); a stalled
+                # daemon gets twice the hour's wall time before the row is written with what came.
+                wait_until = time.monotonic() + 2 * 3600.0 / speed + 60.0
+                while (newest[0] < hour_end + settle_us and time.monotonic() < wait_until
+                       and proc.poll() is None):
+                    time.sleep(0.5)
+                state: dict[str, Any] = {}
                 for r in session.get(keys.state(site, "soak"), timeout=5.0):
                     if r.ok is not None:
-                        pid = json.loads(r.ok.payload.to_bytes())["pid"]
-                chunk = truth_sim.run(3600.0)
-                truth.chunks = [dict(zip(chunk.t_us.tolist(), chunk.angle_deg.tolist(), strict=True))]
+                        state = json.loads(r.ok.payload.to_bytes())
                 with lock:
-                    got, angles[:] = list(angles), []
-                    names = Counter(e["name"] for e in events.values() if e.get("_hour") is None)
-                    for e in events.values():
-                        e.setdefault("_hour", hour)
-                errs = [a - t for t_us, a, _ in got if (t := truth.at(t_us)) is not None]
-                rest = [a - t for t_us, a, still in got if still and (t := truth.at(t_us)) is not None]
-                rows.append(hour_row(hour, errs, rest, rss_mb(pid) if pid else math.nan,
-                                     len(chunk.events.get("closings", [])), names))
-                print_row(rows[-1])
+                    got = [a for a in angles[pending:] if a[0] <= hour_end]
+                    pending += len(got)
+                    mine = [e for e in events.values() if hour_start < e["_t"] <= hour_end
+                            and e.get("_hour") is None]
+                    for e in mine:
+                        e["_hour"] = hour
+                    lag, lag_max[0] = lag_max[0], 0.0
+                t_got = np.array([a[0] for a in got], dtype=np.int64)
+                i = np.clip(np.searchsorted(t_true, t_got), 0, len(t_true) - 1)
+                hit = t_true[i] == t_got
+                err = np.array([a[1] for a in got])[hit] - a_true[i[hit]]
+                still = np.array([a[2] for a in got], dtype=bool)[hit]
+                names = Counter(e["name"] for e in mine)
+                paired, extra = match_closings(impacts, [e["_t"] for e in mine if e["name"] == "closed"],
+                                               window_us=round(5e6))
+                link = state.get("link", {})
+                lost_now = int(link.get("lost") or 0)
+                row = hour_row(hour, err.tolist(), err[still].tolist(),
+                               rss_mb(state["pid"]) if "pid" in state else math.nan, len(impacts), names)
+                row.update({"angles": len(got), "angles_unmatched": int((~hit).sum()),
+                            "closed_paired": paired, "closed_extra_t_us": extra,
+                            "lag_max_board_s": round(lag, 1), "link_lost": lost_now - lost_before,
+                            "link_drops_to_date": link.get("drops"),
+                            "link_reconnects_to_date": link.get("reconnects")})
+                lost_before = lost_now
+                rows.append(row)
+                print_row(row)
+                print(f"       angles {len(got)} ({row['angles_unmatched']} matched no sample); closed "
+                      f"paired with a closing within 5 s: {paired}, unpaired at board s "
+                      f"{[round(t / 1e6, 1) for t in extra]}; board behind speed x host time by at most "
+                      f"{lag:.1f} s ({lag / speed:.2f} s of host time); link: {row['link_lost']} samples "
+                      f"lost this hour (seq gaps), since start drops {link.get('drops')}, reconnects "
+                      f"{link.get('reconnects')}", flush=True)
+                hour_start = hour_end
             time.sleep(2.0)
             journal: list[dict[str, Any]] = []
             for r in session.get(f"{keys.journal(site, 'soak')}?since={started - 60}", timeout=10.0):
                 if r.ok is not None:
                     journal = json.loads(r.ok.payload.to_bytes())["events"]
             lost = [e for e in journal if e["id"] not in events]
-            print(f"live: {hours:g} h at {odr:g} Hz, speed {speed:g}: journal {len(journal)} events, "
-                  f"subscriber {len(events)}, lost {len(lost)} (the journal keeps event_history_s = 3600 s "
-                  f"of host time)")
+            print(f"live: {hours:g} h at {odr:g} Hz, speed {speed:g}: {time.time() - started:.0f} s wall; "
+                  f"journal {len(journal)} events, subscriber {len(events)}, lost {len(lost)} (the journal "
+                  f"keeps event_history_s = 3600 s of host time)")
             for s in subs:
                 s.undeclare()
         finally:
