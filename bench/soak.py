@@ -297,6 +297,17 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
                 err = np.array([a[1] for a in got])[hit] - a_true[i[hit]]
                 still = np.array([a[2] for a in got], dtype=bool)[hit]
                 names = Counter(e["name"] for e in mine)
+                # Holes in the angle stream (angles are due every 1/angle_rate_hz of board time): the
+                # samples the link lost; and where the worst errors are, to tell the two apart.
+                step = np.diff(t_got) / 1e6 if len(t_got) > 1 else np.zeros(0)
+                holes = [(round(float(t_got[k]) / 1e6, 1), round(float(step[k]), 1))
+                         for k in np.flatnonzero(step > 1.0)]
+                t_hit = t_got[hit]
+                worst = (round(float(t_hit[np.argmax(np.abs(err))]) / 1e6, 1) if len(err) else None)
+                over5 = float(np.mean(np.abs(err) > 5.0)) if len(err) else math.nan
+                verdicts = [e["_t"] for e in mine if e["name"] in ("latched", "ajar")]
+                no_verdict = [round(e["_t"] / 1e6, 1) for e in mine if e["name"] == "closed"
+                              and not any(0 <= v - e["_t"] <= 15e6 for v in verdicts)]
                 paired, extra = match_closings(impacts, [e["_t"] for e in mine if e["name"] == "closed"],
                                                window_us=round(5e6))
                 link = state.get("link", {})
@@ -305,6 +316,8 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
                                rss_mb(state["pid"]) if "pid" in state else math.nan, len(impacts), names)
                 row.update({"angles": len(got), "angles_unmatched": int((~hit).sum()),
                             "closed_paired": paired, "closed_extra_t_us": extra,
+                            "closed_without_verdict_s": no_verdict, "angle_holes_s": holes,
+                            "worst_err_at_s": worst, "err_over_5deg": round(over5, 4),
                             "lag_max_board_s": round(lag, 1), "link_lost": lost_now - lost_before,
                             "link_drops_to_date": link.get("drops"),
                             "link_reconnects_to_date": link.get("reconnects")})
@@ -316,7 +329,11 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
                       f"{[round(t / 1e6, 1) for t in extra]}; board behind speed x host time by at most "
                       f"{lag:.1f} s ({lag / speed:.2f} s of host time); link: {row['link_lost']} samples "
                       f"lost this hour (seq gaps), since start drops {link.get('drops')}, reconnects "
-                      f"{link.get('reconnects')}", flush=True)
+                      f"{link.get('reconnects')}\n"
+                      f"       holes > 1 s in the angles (board s, length s): {holes[:12]}"
+                      f"{' ...' if len(holes) > 12 else ''}; worst |err| at board s {worst}, "
+                      f"|err| > 5 deg in {100 * over5:.2f} % of angles; closed with no verdict within 15 s "
+                      f"at board s {no_verdict}", flush=True)
                 hour_start = hour_end
             time.sleep(2.0)
             journal: list[dict[str, Any]] = []
