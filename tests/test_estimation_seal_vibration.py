@@ -80,3 +80,30 @@ def test_a_door_shaken_on_its_seals_keeps_its_calibration_and_angle(seed: int) -
     sd = np.sqrt(np.diag(est.ekf.P))
     assert sd[OX] > 0.5 * sd0[OX] and sd[OY] > 0.5 * sd0[OY]
     assert worst < 0.3
+
+
+def _drifting(samples: list[TimedSample], mg_per_s: float) -> list[TimedSample]:
+    """The accelerometer's zero-g levels drift with the room's temperature while the door shakes
+    (office: ~3 degC in 10 min at 0.5 mg/degC, 2.5 µg/s; 10 µg/s here, a sunny facade)."""
+    out = []
+    for s in samples:
+        x, d = s.sample, max(0.0, s.t_s - SHAKE_FROM_S) * mg_per_s * 1e-3
+        out.append(TimedSample(Sample(x.seq, x.t_us, x.ax + d, x.ay - d, x.az, x.gx, x.gy, x.gz), s.t_s, s.n))
+    return out
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_a_shaken_door_does_not_read_its_offsets_drift_as_opening(seed: int) -> None:
+    # Found by the 24 h office-day soak (hour 10): while the stillness test flickered, alpha's
+    # noise alone made the motion "show", 85 % of the accelerometer samples were used, and their
+    # residual against the drifting offsets turned the angle 5 deg a minute: the closed door read
+    # 40 deg open for 12 hours and no closing was detected.
+    samples, truth = _shaken(seed, 200.0)
+    samples = _drifting(samples, 0.01)
+    est = AngleEstimator("door", 0.8, noise_for(fs=ODR), "product")
+    worst = 0.0
+    for s, th in zip(samples, truth, strict=True):
+        e = est.update(s)
+        if s.t_s > SHAKE_FROM_S:
+            worst = max(worst, abs(e.angle_deg - th))
+    assert worst < 0.3, worst

@@ -243,6 +243,9 @@ class AngleEstimator:
         self._acc_step_noise = math.sqrt(2.0 * max(n.acc_var[0], n.acc_var[1]) * chi2_threshold(2, GATE_P))
         self._rest_xy_norm = math.hypot(n.rest[0], n.rest[1])
         self._acc_sd = math.sqrt(max(n.acc_var[0], n.acc_var[1]))
+        # A turning leaf's rate stands out of the gyro's noise (chi-square, 1 dof, at the gate's
+        # probability): below it the filter's omega and alpha are the noise the jerk model follows.
+        self._turning_rate = math.sqrt(chi2_threshold(1, GATE_P) * n.gyro_var[2]) * DEG
         # ZUPT resolution: what the detector cannot tell from zero over its window.
         self._zupt_omega_sd = math.sqrt(n.gyro_var[2] / self.detector.n) * DEG
         self._zupt_alpha_sd = math.sqrt(n.acc_var[0] / self.detector.n) * G0 / self.radius_m
@@ -463,7 +466,19 @@ class AngleEstimator:
         return reversal
 
     def _motion_shows(self) -> bool:
+        """The leaf turns (its rate is out of the gyro's noise) and its kinematic terms r·alpha,
+        r·omega² stand out of the accelerometer's noise.
+
+        Without the rate test, alpha alone passed: the jerk model follows the gyro's noise with an
+        alpha of ~0.05 rad/s², four times the 0.5 mg lever (r alpha / g) on a 0.8 m leaf. A closed
+        door rattled on its seals by air pressure (stillness flickering) then used 85 % of its
+        accelerometer samples, and their residual against offsets drifted with the temperature
+        (the tilt's lever, a few mg per radian) pulled the angle 5 deg in a minute (the office-day
+        soak, hour 10: the door read 40 deg open while closed for 12 hours).
+        """
         x = self.ekf.x
+        if abs(float(x[OM])) <= self._turning_rate:
+            return False
         lever = self.radius_m / G0
         return lever * math.hypot(float(x[AL]), float(x[OM]) ** 2) > self._acc_sd
 
