@@ -164,8 +164,8 @@ class AngleEstimator:
         self._gap_dt = GAP_PERIODS / noise.odr_hz
         self._last_t: float | None = None
         self._last_gz = 0.0
-        self._last_f: np.ndarray | None = None
-        self._last_step = np.zeros(2)  # previous x-y specific-force step, when beyond the bound
+        self._last_f: tuple[float, float] | None = None
+        self._last_step = (0.0, 0.0)  # previous x-y specific-force step, when beyond the bound
         self._ring_until = -math.inf
         self._acc_blocked = False
         self._was_still = False
@@ -291,7 +291,7 @@ class AngleEstimator:
         jolt = dt > 0 and not gap and (abs(gz - self._last_gz) > 2.0 * ALPHA_HUMAN_DPS2 * dt
                                        or self._acc_jolt(acc, dt))
         self._last_gz = gz
-        self._last_f = acc[:2].copy()
+        self._last_f = (float(acc[0]), float(acc[1]))
         if acc_sat or gyro_sat or jolt:
             if ts.t_s > self._ring_until:  # a new impact: the leaf stops, rebounding at most at
                 self._rebound_sd = max(RESTITUTION_MAX * abs(ekf.x[OM]), math.radians(2.0))
@@ -459,10 +459,10 @@ class AngleEstimator:
         lever = self.radius_m / G0
         bound = 2.0 * (lever * (JERK_HUMAN + 2.0 * w * math.radians(ALPHA_HUMAN_DPS2))
                        + w * self._rest_xy_norm) * dt + self._acc_step_noise
-        step = acc[:2] - self._last_f
-        big = float(np.hypot(step[0], step[1])) > bound
-        reversal = big and float(step @ self._last_step) < 0.0
-        self._last_step = step if big else np.zeros(2)
+        sx, sy = float(acc[0]) - self._last_f[0], float(acc[1]) - self._last_f[1]
+        big = math.hypot(sx, sy) > bound
+        reversal = big and sx * self._last_step[0] + sy * self._last_step[1] < 0.0
+        self._last_step = (sx, sy) if big else (0.0, 0.0)
         return reversal
 
     def _motion_shows(self) -> bool:

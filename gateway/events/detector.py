@@ -155,19 +155,24 @@ class DoorEventDetector:
         if not self.door.axis_map.is_identity:
             s = self.door.axis_map.apply(s)
         acc, gyro = (s.ax, s.ay, s.az), (s.gx, s.gy, s.gz)
-        if self._faults is not None:
-            was_sat, was_stuck = self._faults.saturated, set(self._faults.stuck)
-            self._faults.sample(ts.t_s, (*acc, *gyro))
-            out += self._fault_flag("saturation", self._faults.saturated, was_sat, s.t_us, host_time, {})
-            for i in sorted(self._faults.stuck | was_stuck):
-                out += self._fault_flag(f"stuck:{CHANNELS[i]}", i in self._faults.stuck, i in was_stuck,
-                                        s.t_us, host_time, {"channel": CHANNELS[i]})
+        f = self._faults
+        if f is not None:
+            was_sat, was_stuck = f.saturated, frozenset(f.stuck)
+            f.sample(ts.t_s, (*acc, *gyro))
+            if f.saturated != was_sat:
+                out += self._fault_flag("saturation", f.saturated, was_sat, s.t_us, host_time, {})
+            if f.stuck != was_stuck:
+                for i in sorted(f.stuck | was_stuck):
+                    out += self._fault_flag(f"stuck:{CHANNELS[i]}", i in f.stuck, i in was_stuck,
+                                            s.t_us, host_time, {"channel": CHANNELS[i]})
         if self._attitude is not None:
             a = self._attitude
             was_bad = a.gravity_bad
             a.sample(ts.t_s, acc, gyro)
-            out += self._fault_flag("gravity", a.gravity_bad, was_bad, s.t_us, host_time,
-                                    {"norm_g": _r(a.norm_g, 4), "calibrated_norm_g": round(a.rest_norm_g, 4)})
+            if a.gravity_bad != was_bad:
+                out += self._fault_flag("gravity", a.gravity_bad, was_bad, s.t_us, host_time,
+                                        {"norm_g": _r(a.norm_g, 4),
+                                         "calibrated_norm_g": round(a.rest_norm_g, 4)})
             if a.tampered and not self.tampered:
                 self.tampered = True
                 d = {"polar_deg": _r(a.polar_deg, 2), "calibrated_polar_deg": round(a.rest_polar_deg, 2),
@@ -178,7 +183,7 @@ class DoorEventDetector:
         if self._impact is not None and not self.tampered:
             p = self.position
             armed = p.position in ("closed", "ajar") and p.still
-            sat = any(abs(v) >= SATURATION_FRACTION * self._full_scale()[0] for v in acc)
+            sat = max(abs(acc[0]), abs(acc[1]), abs(acc[2])) >= SATURATION_FRACTION * self._full_scale()[0]
             done = self._impact.sample(ts.t_s, s.t_us, acc, armed, saturated=sat)
             if done is not None:
                 out.append(self._event("impact", host_time, s.t_us, {**done, "position": p.position}))

@@ -71,7 +71,9 @@ class SampleFaults:
         self._need = [stuck_run(s, q) for s, q in zip(self._sd, lsb, strict=True)]
 
     def sample(self, t_s: float, values: tuple[float, ...]) -> None:
-        clipped = any(abs(v) >= lim for v, lim in zip(values, self._limits, strict=True))
+        lim = self._limits
+        clipped = (max(abs(values[0]), abs(values[1]), abs(values[2])) >= lim[0]
+                   or max(abs(values[3]), abs(values[4]), abs(values[5])) >= lim[3])
         if clipped:
             self._unsat_since = None
             self._sat_since = t_s if self._sat_since is None else self._sat_since
@@ -82,14 +84,19 @@ class SampleFaults:
             self._unsat_since = t_s if self._unsat_since is None else self._unsat_since
             if t_s - self._unsat_since >= SATURATION_S:
                 self.saturated = False
-        for i, v in enumerate(values):
-            self._runs[i] = self._runs[i] + 1 if v == self._last[i] else 1
-            self._last[i] = v
-            need = self._need[i]
-            if need is not None and self._runs[i] >= need and abs(v) < self._limits[i]:
+        runs, last, needs = self._runs, self._last, self._need
+        for i in range(6):
+            v = values[i]
+            if v != last[i]:
+                last[i] = v
+                if runs[i] != 1:
+                    runs[i] = 1
+                    self.stuck.discard(i)
+                continue
+            runs[i] += 1
+            need = needs[i]
+            if need is not None and runs[i] >= need and abs(v) < lim[i]:
                 self.stuck.add(i)  # a rail is saturation's business, not stuck's
-            elif self._runs[i] == 1:
-                self.stuck.discard(i)
 
 
 CHANNELS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z")
