@@ -53,6 +53,7 @@ from gateway.closing.detector import (
     IMPACT_SIGMAS,
     zone_deg,
 )
+from gateway.closing.swing import MAX_DT_S as SWING_MAX_DT_S
 from gateway.closing.swing import SwingIntegrator
 from gateway.estimation import (
     AngleEstimate,
@@ -433,6 +434,7 @@ class DoorPipeline:
         self._was_still = False
         self._in_impact = False
         self._prev_t = 0.0
+        self._estimated = 0
         self.samples = 0
         if isinstance(calibration, CalibrationDocument):
             if calibration.stationary is None:
@@ -501,6 +503,7 @@ class DoorPipeline:
             acc_fs_g=hello.acc_fs_g if hello else 16.0, gyro_fs_dps=hello.gyro_fs_dps if hello else 2000.0,
         )
         self.calibration = cal
+        self._estimated = 0  # samples this estimator has taken (a gap needs one before it to judge)
         if self.estimator.mode == "product":
             self._recent_xy = deque(maxlen=self.estimator.detector.n)
         if self.config.kind == "door":
@@ -614,6 +617,7 @@ class DoorPipeline:
     def _estimate(self, ts: TimedSample) -> list[Output]:
         assert self.estimator is not None
         e = self.estimator.update(ts)
+        self._estimated += 1
         if self._frame_unmeasured:
             e = replace(e, uncertainty_deg=math.hypot(e.uncertainty_deg, self._reference_sd))
         out: list[Output] = [e]
@@ -621,7 +625,10 @@ class DoorPipeline:
         if self._frame_unmeasured:
             out.extend(self._measure_frame(ts, e))
         if e.gap:
-            out.append(Event("gap", t_us, {"dt_s": round(ts.t_s - self._prev_t, 4)}))
+            dt = ts.t_s - self._prev_t
+            if self._lost_track(dt, e):
+                return self._search_again(ts, dt)
+            out.append(Event("gap", t_us, {"dt_s": round(dt, 4)}))
         self._prev_t = ts.t_s
         impact = e.ringing
         if impact and not self._in_impact:
@@ -640,6 +647,34 @@ class DoorPipeline:
                 if v.latched:
                     out.extend(self.rezero(v.t_us))
         return out
+
+    def _lost_track(self, dt: float, e: AngleEstimate) -> bool:
+        """A door's samples stopped for longer than the swing bridges (`swing.MAX_DT_S`) while its
+        leaf moved (before the gap, or turning at its first sample after: the gyro's rate well out
+        of its noise): where it went is unknown. A gap between two rests keeps the angle (the leaf
+        is taken to be where it was; the first closing after it checks)."""
+        if not (self.config.kind == "door" and dt > SWING_MAX_DT_S and self._estimated > 1
+                and self.estimator is not None
+                and self.calibration is not None and self.estimator.mode == "product"):
+            return False
+        turning = abs(e.rate_dps) > APPROACH_SIGMAS * math.sqrt(self.estimator.noise.gyro_var[2])
+        return turning or not self._was_still
+
+    def _search_again(self, ts: TimedSample, dt: float) -> list[Output]:
+        """Samples were lost while the leaf moved: predicted across the gap, the angle came out tens
+        of degrees off with a confidence it did not have (the tilt's weak angle information applied
+        to a prior of hundreds of degrees), the closing detector never again saw the leaf reach its
+        frame and no closing was decided after one 3 s USB hiccup (tests/test_closing_gaps.py).
+        As after a late start, no angle is published until a closing shows the frame again
+        (`FrameSearch`): the `gap` event says so (`referencing`)."""
+        assert self.estimator is not None
+        self._search = FrameSearch(self.estimator.noise, self.config.radius_m)
+        self._held = []
+        self._prev_t = ts.t_s
+        self._was_still = False
+        self._in_impact = False
+        return [Pending(ts.sample.t_us, referencing=True),
+                Event("gap", ts.sample.t_us, {"dt_s": round(dt, 4), "referencing": True})]
 
     # -- at a rest of unknown angle ------------------------------------------------------------
     def _event_out(self, ev: Output) -> list[Output]:

@@ -52,7 +52,7 @@ class AttitudeWatch:
         # a window's sample variance over the calibrated one: chi2(dof)/dof, its upper bound
         self._ratio = chi2_threshold(dof, P_MOVING) / dof
         self._judge_every = max(1, self.n // JUDGE_PER_WINDOW)
-        self._since_judged = 0
+        self._since_judged = self._judge_every - 1  # the first whole window is judged at once
         self._ref = (*self.rest, *(float(v) for v in noise.gyro_offset))
         self._win: deque[tuple[float, ...]] = deque()
         self._sum = [0.0] * 6
