@@ -434,6 +434,7 @@ class DoorPipeline:
         self._was_still = False
         self._in_impact = False
         self._prev_t = 0.0
+        self._last_rate_dps = 0.0
         self._estimated = 0
         self.samples = 0
         if isinstance(calibration, CalibrationDocument):
@@ -630,6 +631,7 @@ class DoorPipeline:
                 return self._search_again(ts, dt)
             out.append(Event("gap", t_us, {"dt_s": round(dt, 4)}))
         self._prev_t = ts.t_s
+        self._last_rate_dps = e.rate_dps
         impact = e.ringing
         if impact and not self._in_impact:
             out.append(Event("impact", t_us, {"angle_deg": round(e.angle_deg, 3),
@@ -650,15 +652,18 @@ class DoorPipeline:
 
     def _lost_track(self, dt: float, e: AngleEstimate) -> bool:
         """A door's samples stopped for longer than the swing bridges (`swing.MAX_DT_S`) while its
-        leaf moved (before the gap, or turning at its first sample after: the gyro's rate well out
-        of its noise): where it went is unknown. A gap between two rests keeps the angle (the leaf
-        is taken to be where it was; the first closing after it checks)."""
+        leaf turned: at the last sample before the gap or the first after it, at a rate a person
+        or a closer moves a leaf with (the closing detector's approach rate: at least
+        APPROACH_MIN_DPS and well out of the gyro's noise). Where it went is then unknown. A gap
+        between two rests keeps the angle (the leaf is taken to be where it was; the first closing
+        after it checks); so does one on a closed leaf that air pressure rattles on its seals,
+        which the stillness test calls moving half the time."""
         if not (self.config.kind == "door" and dt > SWING_MAX_DT_S and self._estimated > 1
                 and self.estimator is not None
                 and self.calibration is not None and self.estimator.mode == "product"):
             return False
-        turning = abs(e.rate_dps) > APPROACH_SIGMAS * math.sqrt(self.estimator.noise.gyro_var[2])
-        return turning or not self._was_still
+        turning = max(APPROACH_MIN_DPS, APPROACH_SIGMAS * math.sqrt(self.estimator.noise.gyro_var[2]))
+        return abs(e.rate_dps) > turning or abs(self._last_rate_dps) > turning
 
     def _search_again(self, ts: TimedSample, dt: float) -> list[Output]:
         """Samples were lost while the leaf moved: predicted across the gap, the angle came out tens
