@@ -35,12 +35,13 @@ class Section:
 
 
 SECTIONS = (
-    Section("scale", "Scale: doors on one gateway (issue 9, item 1)",
-            f"nice -n 5 {PY} bench/scale.py --doors 8,32,64,128 --odr 52,104 --seconds 30 --sse",
+    Section("scale", "Scale: doors on one gateway at 104 Hz (issue 9, item 1)",
+            f"nice -n 5 {PY} bench/scale.py --doors 8,32,64 --odr 104 --seconds 30 --sse",
             "Targets on 2 cores: 64 doors at 104 Hz with the workers together <= 50 % of one core, "
-            "PSS <= 40 MB per worker, p99 event latency <= 50 ms."),
-    Section("scale_104hz", "Scale at 104 Hz, 8 and 32 doors (the grid run above lost its 104 Hz cells)",
-            f"nice -n 5 {PY} bench/scale.py --doors 8,32 --odr 104 --seconds 30 --sse", ""),
+            "PSS <= 40 MB per worker, p99 event latency <= 50 ms. 128 doors: the bench's own boards "
+            "cannot boot within their 5 s action timeout on this machine (docs/performance.md)."),
+    Section("scale_52hz", "Scale at 52 Hz",
+            f"nice -n 5 {PY} bench/scale.py --doors 8,32,64 --odr 52 --seconds 30 --sse", ""),
     Section("profile", "Where a worker's CPU goes (cProfile of the main thread, 4 doors at 104 Hz)",
             f"nice -n 5 {PY} bench/scale.py --doors 4 --odr 104 --seconds 20 --profile",
             "Profiling slows the worker; the shares between functions are what counts."),
