@@ -57,7 +57,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 SITE = "scale"
 TICKS = os.sysconf("SC_CLK_TCK")
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
-DOORS_PER_BOARD_PROCESS = 32
+DOORS_PER_BOARD_PROCESS = 8  # a process of 32 boards at 104 Hz needs more than its one GIL (~135 % of a core)
 
 
 # -- /proc --------------------------------------------------------------------------------------------
@@ -221,17 +221,35 @@ class BoardFleet:
         return [x for c in self.conns for x in c.recv()]
 
     def stop(self) -> list[dict[int, float]]:
+        """Every board's write log; raises EOFError if a board process died (the others are
+        stopped all the same, and none is left running)."""
+        dead: Exception | None = None
         for c in self.conns:
-            c.send("stop")
+            try:
+                c.send("stop")
+            except (BrokenPipeError, OSError) as exc:
+                dead = dead or exc
         out: list[dict[int, float]] = []
         for c in self.conns:
-            for t_raw, w_raw in c.recv():
-                t, w = array.array("q"), array.array("d")
-                t.frombytes(t_raw)
-                w.frombytes(w_raw)
-                out.append(dict(zip(t, w, strict=True)))
+            try:
+                logs = c.recv()
+            except (EOFError, OSError) as exc:
+                dead = dead or exc
+                continue
+            try:
+                for t_raw, w_raw in logs:
+                    t, w = array.array("q"), array.array("d")
+                    t.frombytes(t_raw)
+                    w.frombytes(w_raw)
+                    out.append(dict(zip(t, w, strict=True)))
+            except (TypeError, ValueError) as exc:  # a reply of the protocol's earlier step
+                dead = dead or exc
         for p in self.procs:
             p.join(10)
+            if p.is_alive():
+                p.kill()
+        if dead is not None:
+            raise EOFError(f"a board process died: {dead!r}")
         return out
 
     def cpu_s(self) -> float:
@@ -624,7 +642,15 @@ def main() -> None:
     for odr in (float(x) for x in args.odr.split(",")):
         for n in (int(x) for x in args.doors.split(",")):
             profile = Path(tempfile.mkdtemp(prefix="scale-prof-")) if args.profile else None
-            cell = run_cell(n, odr, args.seconds, profile=profile, sse=args.sse)
+            try:
+                cell = run_cell(n, odr, args.seconds, profile=profile, sse=args.sse)
+            except (TimeoutError, EOFError, BrokenPipeError, RuntimeError) as exc:
+                # the bench's own boards (or the daemon) could not start on this machine: the cell
+                # is not measured, the others still are
+                print(f"  {n:>2} doors @ {odr:g} Hz: not measured ({type(exc).__name__}: "
+                      f"{str(exc).splitlines()[0] if str(exc) else 'a board process died'}); "
+                      f"loadavg {os.getloadavg()}", flush=True)
+                continue
             row = cell.row()
             rows.append(row)
             print_cell(row)
