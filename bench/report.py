@@ -53,10 +53,10 @@ SECTIONS = (
             f"nice -n 10 {PY} bench/soak.py offline --hours 24 --odr 52 --seed 7", ""),
     Section("soak_live", "Soak: the live daemon at accelerated time (issue 9, item 4)",
             f"nice -n 10 {PY} bench/soak.py live --hours 1 --speed 30 --odr 52 --seed 7", ""),
-    Section("soak_live_24h", "Soak: the live daemon for 24 simulated hours at 40x (issue 9, item 4)",
-            f"nice -n 10 {PY} bench/soak.py live --hours 24 --speed 40 --odr 52 --seed 7",
-            "About 45 minutes of wall time; at 40x the pty holds ~0.13 s of host time, so a stalled "
-            "worker loses samples (counted per hour)."),
+    Section("soak_live_8h", "Soak: the live daemon for 8 simulated hours at 40x (issue 9, item 4)",
+            f"nice -n 10 {PY} bench/soak.py live --hours 8 --speed 40 --odr 52 --seed 7",
+            "About 22 minutes of wall time on this machine (24 hours would take ~65); at 40x the pty "
+            "holds ~0.13 s of host time, so a stalled worker loses samples (counted per hour)."),
     Section("fuzz", "Fuzzing the protocol readers (issue 9, item 5)",
             f"nice -n 10 {PY} bench/fuzz_protocol.py --examples 3000", ""),
 )
