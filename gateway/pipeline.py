@@ -45,12 +45,11 @@ import numpy as np
 from gateway.closing import ClosingModel, ClosingMonitor, default_model
 from gateway.closing.detector import (
     APPROACH_MEMORY_S,
-    APPROACH_MIN_DPS,
-    APPROACH_SIGMAS,
     G0,
     IMPACT_FRACTION,
     IMPACT_GAP_M,
     IMPACT_SIGMAS,
+    approach_rate_dps,
     zone_deg,
 )
 from gateway.closing.swing import MAX_DT_S as SWING_MAX_DT_S
@@ -344,7 +343,7 @@ class FrameSearch:
 
     def __init__(self, noise: SensorNoise, radius_m: float) -> None:
         self.swing = SwingIntegrator(noise)
-        self.approach_dps = max(APPROACH_MIN_DPS, APPROACH_SIGMAS * math.sqrt(noise.gyro_var[2]))
+        self.approach_dps = approach_rate_dps(noise)
         self.reach_deg = zone_deg(IMPACT_GAP_M, radius_m)
         self.radius_m = radius_m
         self.impact_step_g = IMPACT_SIGMAS * math.sqrt(2.0 * noise.acc_var[0])
@@ -653,16 +652,15 @@ class DoorPipeline:
     def _lost_track(self, dt: float, e: AngleEstimate) -> bool:
         """A door's samples stopped for longer than the swing bridges (`swing.MAX_DT_S`) while its
         leaf turned: at the last sample before the gap or the first after it, at a rate a person
-        or a closer moves a leaf with (the closing detector's approach rate: at least
-        APPROACH_MIN_DPS and well out of the gyro's noise). Where it went is then unknown. A gap
-        between two rests keeps the angle (the leaf is taken to be where it was; the first closing
-        after it checks); so does one on a closed leaf that air pressure rattles on its seals,
-        which the stillness test calls moving half the time."""
+        or a closer moves a leaf with (the closing detector's `approach_rate_dps`). Where it went is
+        then unknown. A gap between two rests keeps the angle (the leaf is taken to be where it was;
+        the first closing after it checks); so does one on a closed leaf that air pressure rattles
+        on its seals, which the stillness test calls moving half the time."""
         if not (self.config.kind == "door" and dt > SWING_MAX_DT_S and self._estimated > 1
                 and self.estimator is not None
                 and self.calibration is not None and self.estimator.mode == "product"):
             return False
-        turning = max(APPROACH_MIN_DPS, APPROACH_SIGMAS * math.sqrt(self.estimator.noise.gyro_var[2]))
+        turning = approach_rate_dps(self.estimator.noise)
         return abs(e.rate_dps) > turning or abs(self._last_rate_dps) > turning
 
     def _search_again(self, ts: TimedSample, dt: float) -> list[Output]:

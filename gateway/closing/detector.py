@@ -85,6 +85,12 @@ class Closing:
     uncertainty_deg: float
 
 
+def approach_rate_dps(noise: SensorNoise) -> float:
+    """The rate a leaf is moved at by a person or a closer: at least APPROACH_MIN_DPS and well out
+    of the gyro's noise (APPROACH_SIGMAS of it)."""
+    return max(APPROACH_MIN_DPS, APPROACH_SIGMAS * math.sqrt(noise.gyro_var[2]))
+
+
 def zone_deg(gap_m: float, radius_m: float) -> float:
     """Leaf angle at which the board, `radius_m` from the hinge, is `gap_m` from its closed place."""
     return math.degrees(math.asin(min(gap_m / radius_m, 1.0)))
@@ -97,7 +103,7 @@ class ClosingDetector:
         self.radius_m = float(radius_m)
         self.impact_deg = zone_deg(IMPACT_GAP_M, radius_m)
         self.stall_deg = zone_deg(STALL_GAP_M, radius_m)
-        self.approach_dps = max(APPROACH_MIN_DPS, APPROACH_SIGMAS * math.sqrt(noise.gyro_var[2]))
+        self.approach_dps = approach_rate_dps(noise)
         # Noise of a one-sample difference of the leaf-normal axis.
         self.impact_step_g = IMPACT_SIGMAS * math.sqrt(2.0 * noise.acc_var[0])
         self.open = False  # start-up: a calibrated board starts at rest, closed (the estimator's zero)

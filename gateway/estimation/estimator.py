@@ -183,7 +183,6 @@ class AngleEstimator:
         self._blk_n = 0
         self._blk_dt = 0.0
         self._blk_gz = 0.0
-        self._blk_max = 1
         if estimator == "product":
             self._init_product(p_false)
         else:
@@ -245,14 +244,10 @@ class AngleEstimator:
         self._acc_sd = math.sqrt(max(n.acc_var[0], n.acc_var[1]))
         # A turning leaf's rate stands out of the gyro's noise (chi-square, 1 dof, at the gate's
         # probability): below it the filter's omega and alpha are the noise the jerk model follows.
-        self._turning_rate = math.sqrt(chi2_threshold(1, GATE_P) * n.gyro_var[2]) * DEG
+        self._turning_rate = math.sqrt(self._turn_gate * n.gyro_var[2]) * DEG
         # ZUPT resolution: what the detector cannot tell from zero over its window.
         self._zupt_omega_sd = math.sqrt(n.gyro_var[2] / self.detector.n) * DEG
         self._zupt_alpha_sd = math.sqrt(n.acc_var[0] / self.detector.n) * G0 / self.radius_m
-        # At rest nothing the filter tracks moves faster than the stillness window resolves: the
-        # still samples of one window are applied as one (docs/performance.md: most of a door's
-        # samples are at rest, and their per-sample steps were most of a worker's CPU).
-        self._blk_max = self.detector.n
 
     def _init_thesis(self, p_false: float) -> None:
         n = self.noise
@@ -321,7 +316,10 @@ class AngleEstimator:
             self._blk_n += 1
             self._blk_dt += dt
             self._blk_gz += gz
-            if self._blk_n >= self._blk_max:
+            # At rest nothing the filter tracks moves faster than the stillness window resolves:
+            # a window's still samples are applied as one (docs/performance.md: most of a door's
+            # samples are at rest, and their per-sample steps were most of a worker's CPU).
+            if self._blk_n >= self.detector.n:
                 self._flush_rest()
         elif ringing:
             self._acc_blocked = True
@@ -384,8 +382,11 @@ class AngleEstimator:
             return
         ekf = self.ekf
         ekf.rest_block(self._blk_dt, self._blk_gz / m * DEG, m)
-        self._blk_n, self._blk_dt, self._blk_gz = 0, 0.0, 0.0
+        self._drop_block()
         self._rest_constraints()
+
+    def _drop_block(self) -> None:
+        self._blk_n, self._blk_dt, self._blk_gz = 0, 0.0, 0.0
 
     def flush(self) -> None:
         """Bring the filter's state up to the last sample (a rest's pending block applied)."""
@@ -543,7 +544,7 @@ class AngleEstimator:
             self.drift.bias_dps = float(state.get("bias_dps", 0.0))
         if x.size != target_x.size or p.shape != target_p.shape or not np.all(np.isfinite(p)):
             raise ValueError(f"state has x of {x.size} and P of {p.shape}; expected {target_x.size}")
-        self._blk_n, self._blk_dt, self._blk_gz = 0, 0.0, 0.0  # a pending block is of another state
+        self._drop_block()  # a pending block is of another state
         target_x[...] = x.reshape(target_x.shape)
         target_p[...] = p
         last = state.get("last_t_s")

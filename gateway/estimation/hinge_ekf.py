@@ -168,8 +168,12 @@ class HingeEKF:
             p[:3, :3] += qj * np.array([[dt3 * dt2 / 20.0, dt3 * dt / 8.0, dt3 / 6.0],
                                         [dt3 * dt / 8.0, dt3 / 3.0, dt2 / 2.0],
                                         [dt3 / 6.0, dt2 / 2.0, dt]])
-        p[self._walk, self._walk] += self._walk_q * dt
         self.P = p
+        self._random_walks(dt)
+
+    def _random_walks(self, dt: float) -> None:
+        """The bias and offsets' random walks over dt (q_b, q_o)."""
+        self.P[self._walk, self._walk] += self._walk_q * dt
 
     # -- measurement updates -------------------------------------------------------------------
     def _update(self, ph: np.ndarray, s: float, innovation: float) -> None:
@@ -369,14 +373,12 @@ class HingeEKF:
         """
         if samples < 1 or not duration_s > 0:
             return
-        p = self.P
-        p[self._walk, self._walk] += self._walk_q * duration_s
+        self._random_walks(duration_s)
         nu = gz_mean - self.x[BG]
         r = self.r_gyro / samples
-        s = p[BG, BG] + r
-        self.gyro_nis = nu * nu / s
+        self.gyro_nis = nu * nu / (self.P[BG, BG] + r)
         if self.gyro_nis <= self.gyro_gate:
-            self._update(p[:, BG].copy(), s, nu)
+            self._unit_update(BG, nu, r)
 
     def zero_velocity(self, omega_sd: float, alpha_sd: float, learn: bool = True) -> None:
         """ZUPT: the leaf is still, omega = 0 and alpha = 0 within the detector's resolution.
