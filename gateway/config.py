@@ -28,6 +28,7 @@ _SIM_PREFIX = "sim:"
 _SIM_OPTIONS = ("seed", "speed")
 _IDENTITY_AXES = AxisMap()  # leaf frame = board frame; AxisMap is frozen, so one shared default
 _MAX_RADIUS_M = 3.0  # no door or window leaf is wider; a larger value is a unit mistake (mm, cm)
+_MAX_DOORS_PER_WORKER = 256  # one process's loop and GIL: more is a typo, not a plan (docs/config.md)
 
 
 class ConfigError(ValueError):
@@ -105,6 +106,8 @@ class SiteConfig:
     # Not compared: a worker's config snapshot (dump_config) leaves them out.
     web: Mapping[str, Any] = field(default_factory=dict, compare=False)
     delivery: Mapping[str, Any] = field(default_factory=dict, compare=False)
+    # Doors served by one worker process (gateway/worker_group.py): 1 = a process per door.
+    doors_per_worker: int = 1
 
     def door(self, door_id: str) -> DoorSpec:
         """The door with this id; KeyError naming it if the site has none."""
@@ -179,6 +182,7 @@ def dump_config(config: SiteConfig) -> str:
         f"state_dir = {_toml(str(config.state_dir.resolve()))}",
         f"angle_rate_hz = {_toml(config.angle_rate_hz)}",
         f"event_history_s = {_toml(config.event_history_s)}",
+        f"doors_per_worker = {_toml(config.doors_per_worker)}",
         "",
         "[zenoh]",
         f"mode = {_toml(config.zenoh.mode)}",
@@ -281,13 +285,18 @@ class _Parser:
     def site(self, raw: Any) -> SiteConfig:
         top = self.table(
             raw, "",
-            ("site", "state_dir", "angle_rate_hz", "event_history_s", "zenoh", "door", "web", "delivery"),
+            ("site", "state_dir", "angle_rate_hz", "event_history_s", "doors_per_worker", "zenoh", "door",
+             "web", "delivery"),
             required=("site", "state_dir"),
         )
         site = self.ident(top["site"], "site")
         state_dir = self.state_dir(top["state_dir"])
         angle_rate = self.positive(top.get("angle_rate_hz", 10.0), "angle_rate_hz")
         history = self.positive(top.get("event_history_s", 3600.0), "event_history_s")
+        per_worker = top.get("doors_per_worker", 1)
+        if not _is_int(per_worker) or not 1 <= per_worker <= _MAX_DOORS_PER_WORKER:
+            raise self.error("doors_per_worker",
+                             f"expected an integer 1-{_MAX_DOORS_PER_WORKER}, got {per_worker!r}")
         zenoh = self.zenoh(top.get("zenoh", {}))
         doors_raw = top.get("door", [])
         if not isinstance(doors_raw, list):
@@ -295,7 +304,8 @@ class _Parser:
         doors = tuple(self.door(d, i) for i, d in enumerate(doors_raw, start=1))
         self.unique(doors, angle_rate)
         web, delivery = (self.raw_table(top.get(k, {}), k) for k in ("web", "delivery"))
-        return SiteConfig(self.path, site, zenoh, state_dir, angle_rate, history, doors, web, delivery)
+        return SiteConfig(self.path, site, zenoh, state_dir, angle_rate, history, doors, web, delivery,
+                          int(per_worker))
 
     def zenoh(self, raw: Any) -> ZenohSettings:
         t = self.table(raw, "zenoh", ("mode", "listen", "connect"))

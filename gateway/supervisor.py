@@ -1,5 +1,11 @@
 """The building daemon's supervisor: one worker process per door, kept alive (docs/config.md).
 
+With `doors_per_worker` N > 1 a process serves a group of up to N doors (gateway/worker_group.py):
+the supervisor watches, restarts and reports the group's process as it would a door's, and the
+status document still lists every door, each with its group's process. A reload that adds, removes
+or changes a door restarts that door's group only; added doors fill the groups a reload restarts
+anyway, then new groups.
+
 A door's board or code failing must never take another door down, so every door runs in its own
 process (spawned from a forkserver, never forked from this process with its Zenoh threads). The
 supervisor only watches: a worker's exit (its process sentinel) or its silence (a shared heartbeat
@@ -35,6 +41,8 @@ log = logging.getLogger(__name__)
 
 STATUS_SCHEMA = 1
 DEFAULT_TARGET = "gateway.worker:worker_main"
+GROUP_TARGET = "gateway.worker_group:group_main"
+GROUP_SEPARATOR = ","  # gateway/worker_group.py GROUP_SEPARATOR: a group's door ids in one argument
 # A dot cannot appear in a door id, so the supervisor's files never collide with a door's directory.
 SUPERVISOR_DIR = ".gateway"
 # Set to a directory: every worker's main thread runs under cProfile and leaves <door>.<pid>.prof there.
@@ -90,6 +98,9 @@ def plan_reload(old: SiteConfig, new: SiteConfig) -> ReloadPlan:
         raise ReloadRefused(f"site id changed from {old.site!r} to {new.site!r}: restart the daemon")
     if new.zenoh != old.zenoh:
         raise ReloadRefused("[zenoh] settings changed: the router cannot be replaced live; restart")
+    if new.doors_per_worker != old.doors_per_worker:
+        raise ReloadRefused(f"doors_per_worker changed from {old.doors_per_worker} to "
+                            f"{new.doors_per_worker}: every worker would be regrouped; restart the daemon")
     site_wide = (old.state_dir, old.angle_rate_hz, old.event_history_s) != (
         new.state_dir, new.angle_rate_hz, new.event_history_s,
     )
@@ -108,7 +119,10 @@ WorkerState = Literal["starting", "running", "backoff", "stopping"]
 
 @dataclass(slots=True)
 class _Slot:
-    door: DoorSpec
+    """One worker process: a door's, or a group's (`grouped`) serving `doors`."""
+
+    doors: tuple[DoorSpec, ...]
+    grouped: bool = False
     process: BaseProcess | None = None
     stop: Any = None  # multiprocessing Event of the current process
     heartbeat: Any = None  # multiprocessing Value('d') the worker changes at least every 0.5 s
@@ -121,8 +135,17 @@ class _Slot:
     next_start: float | None = None
     stop_deadline: float | None = None
     then: Literal["remove", "start"] = "remove"  # what follows a requested stop
-    replacement: DoorSpec | None = None
+    replacement: tuple[DoorSpec, ...] | None = None  # the doors it runs next (then == "start")
     since: float = field(default_factory=time.time)
+
+    @property
+    def door(self) -> DoorSpec:
+        """A single-door worker's door (a group's first)."""
+        return self.doors[0]
+
+    @property
+    def door_ids(self) -> tuple[str, ...]:
+        return tuple(d.id for d in self.doors)
 
     @property
     def state(self) -> WorkerState:
@@ -212,6 +235,7 @@ class Supervisor:
         config: SiteConfig,
         *,
         target: str = DEFAULT_TARGET,
+        group_target: str = GROUP_TARGET,
         backoff: Backoff = Backoff(),
         timing: Timing = Timing(),
         context: BaseContext | None = None,
@@ -220,12 +244,16 @@ class Supervisor:
     ) -> None:
         self.config = config
         self.target = target
+        self.group_target = group_target
         self.backoff = backoff
         self.timing = timing
         self.log_format = log_format
         self.clock = clock
-        self.ctx = context if context is not None else _default_context(target)
+        grouped = config.doors_per_worker > 1
+        self.ctx = context if context is not None else _default_context(group_target if grouped else target)
+        # Keyed by door id (one door per worker) or by group name ("group-3")
         self.slots: dict[str, _Slot] = {}
+        self._groups_made = 0
         self._lock = threading.Lock()  # guards slots/config against the status queryable's thread
         # Plain flags, not threading.Events: a signal handler runs between two bytecodes of the main
         # thread, possibly inside an Event's lock, and must never wait on it.
@@ -293,10 +321,25 @@ class Supervisor:
                     "endpoints": list(self.config.zenoh.worker_endpoints()), "pid": os.getpid()},
         )
         with self._lock:
-            for door in self.config.doors:
-                self.slots[door.id] = _Slot(door)
-                self._spawn(self.slots[door.id])
+            if self.config.doors_per_worker == 1:
+                for door in self.config.doors:
+                    self.slots[door.id] = _Slot((door,))
+                    self._spawn(self.slots[door.id])
+            else:
+                self._new_groups(self.config.doors)
         self._publish("started")
+
+    def _new_groups(self, doors: tuple[DoorSpec, ...] | list[DoorSpec]) -> list[str]:
+        """Start slots for `doors` in groups of doors_per_worker, in config order; their keys."""
+        n = self.config.doors_per_worker
+        keys: list[str] = []
+        for lo in range(0, len(doors), n):
+            self._groups_made += 1
+            key = f"group-{self._groups_made}"
+            self.slots[key] = _Slot(tuple(doors[lo:lo + n]), grouped=True)
+            self._spawn(self.slots[key])
+            keys.append(key)
+        return keys
 
     def shutdown(self) -> None:
         """Stop every worker (stop event, then SIGKILL after stop_timeout_s), then close Zenoh."""
@@ -348,16 +391,20 @@ class Supervisor:
         now = self.clock()
         events: list[tuple[str, str, dict[str, Any]]] = []
         with self._lock:
-            for door_id, slot in list(self.slots.items()):
+            for key, slot in list(self.slots.items()):
                 try:
-                    events += self._poll_slot(door_id, slot, now)
+                    for name, details, doors in self._poll_slot(key, slot, now):
+                        extra = {"group": list(doors)} if slot.grouped else {}
+                        events += [(name, d, {**details, **extra}) for d in doors]
                 except Exception:  # a fault around one door must not end the supervision of the others
                     self._door_log(slot).exception("supervising this worker failed")
         for name, door_id, details in events:
             self._publish(name, door_id, details)
 
-    def _poll_slot(self, door_id: str, slot: _Slot, now: float) -> list[tuple[str, str, dict[str, Any]]]:
-        out: list[tuple[str, str, dict[str, Any]]] = []
+    def _poll_slot(self, key: str, slot: _Slot, now: float,
+                   ) -> list[tuple[str, dict[str, Any], tuple[str, ...]]]:
+        """Status events: (name, details, the doors they concern)."""
+        out: list[tuple[str, dict[str, Any], tuple[str, ...]]] = []
         p = slot.process
         if slot.stop_deadline is not None:  # a stop we asked for (reload)
             if p is not None and p.is_alive() and now < slot.stop_deadline:
@@ -370,22 +417,26 @@ class Supervisor:
                 slot.last_exit = p.exitcode
                 self._door_log(slot).info("worker stopped", fields={"exitcode": p.exitcode})
             slot.process, slot.stop_deadline = None, None
-            if slot.then == "remove":
-                del self.slots[door_id]
-                out.append(("worker_removed", door_id, {"exitcode": slot.last_exit}))
+            if slot.then == "remove" or not slot.replacement:
+                del self.slots[key]
+                out.append(("worker_removed", {"exitcode": slot.last_exit}, slot.door_ids))
             else:
-                assert slot.replacement is not None
-                slot.door, slot.replacement, slot.failures = slot.replacement, None, 0
+                old = slot.door_ids
+                slot.doors, slot.replacement, slot.failures = slot.replacement, None, 0
                 self._spawn(slot)
-                out.append(("worker_replaced", door_id, {"pid": slot.process.pid if slot.process else None}))
+                gone = tuple(d for d in old if d not in slot.door_ids)
+                if gone:  # doors a reload removed from a group that goes on with the others
+                    out.append(("worker_removed", {"exitcode": slot.last_exit}, gone))
+                out.append(("worker_replaced", {"pid": slot.process.pid if slot.process else None},
+                            slot.door_ids))
             return out
         if p is None:  # backing off
             if slot.next_start is not None and now >= slot.next_start:
                 slot.next_start = None
                 slot.restarts += 1
                 self._spawn(slot)
-                out.append(("worker_restarted", door_id, {"restarts": slot.restarts, "pid": slot.process.pid
-                                                           if slot.process else None}))
+                out.append(("worker_restarted", {"restarts": slot.restarts, "pid": slot.process.pid
+                                                  if slot.process else None}, slot.door_ids))
             return out
         beat = slot.heartbeat.value
         if beat != slot.beat_value:
@@ -396,7 +447,7 @@ class Supervisor:
         if not p.is_alive():
             p.join(0)
             why = {"exitcode": p.exitcode, **_exit_reason(p.exitcode)}
-            out.append(self._failed(door_id, slot, now, "worker_exited", why))
+            out.append(self._failed(slot, now, "worker_exited", why))
             return out
         silent_for = now - (slot.beat_at if slot.beat_at is not None else slot.started_at)
         allowed = self.timing.hung_after_s if slot.beat_at is not None else self.timing.startup_grace_s
@@ -404,12 +455,12 @@ class Supervisor:
             p.kill()  # it does not answer its heartbeat; it will not answer a stop request either
             p.join(2.0)
             why = {"silent_s": round(silent_for, 3), "started": slot.beat_at is not None, "pid": p.pid}
-            out.append(self._failed(door_id, slot, now, "worker_hung", why))
+            out.append(self._failed(slot, now, "worker_hung", why))
         return out
 
     def _failed(
-        self, door_id: str, slot: _Slot, now: float, name: str, why: dict[str, Any],
-    ) -> tuple[str, str, dict[str, Any]]:
+        self, slot: _Slot, now: float, name: str, why: dict[str, Any],
+    ) -> tuple[str, dict[str, Any], tuple[str, ...]]:
         ran_s = now - slot.started_at
         slot.failures = 1 if ran_s >= self.backoff.reset_after_s else slot.failures + 1
         delay = self.backoff.delay(slot.failures)
@@ -420,7 +471,7 @@ class Supervisor:
                    "restart_in_s": round(delay, 3)}
         message = "worker exited" if name == "worker_exited" else "worker hung: killed"
         self._door_log(slot).warning(message, fields=details)
-        return name, door_id, details
+        return name, details, slot.door_ids
 
     def _spawn(self, slot: _Slot) -> None:
         slot.stop = self.ctx.Event()
@@ -429,11 +480,13 @@ class Supervisor:
         slot.heartbeat = self.ctx.Value("d", 0.0, lock=False)
         slot.beat_value, slot.beat_at = 0.0, None
         level = logging.getLogger().getEffectiveLevel()
+        target = self.group_target if slot.grouped else self.target
+        name = f"doors-{slot.door_ids[0]}+{len(slot.doors) - 1}" if slot.grouped else f"door-{slot.door.id}"
         process = self.ctx.Process(
             target=_worker_entry,
-            args=(self.target, str(self.snapshot_path), slot.door.id, slot.stop, slot.heartbeat, level,
-                  self.log_format, (os.getpid(), _process_token(os.getpid()))),
-            name=f"door-{slot.door.id}",
+            args=(target, str(self.snapshot_path), GROUP_SEPARATOR.join(slot.door_ids), slot.stop,
+                  slot.heartbeat, level, self.log_format, (os.getpid(), _process_token(os.getpid()))),
+            name=name,
             daemon=True,  # an exception in the supervisor must not leave workers behind
         )
         now = self.clock()
@@ -448,7 +501,8 @@ class Supervisor:
                 "error": str(exc), "failures": slot.failures, "restart_in_s": delay})
             return
         slot.process, slot.started_at, slot.since = process, now, time.time()
-        self._door_log(slot).info("worker started", fields={"pid": process.pid, "port": slot.door.port})
+        ports = [d.port for d in slot.doors] if slot.grouped else slot.door.port
+        self._door_log(slot).info("worker started", fields={"pid": process.pid, "port": ports})
 
     def _sleep(self) -> None:
         """Until a worker exits, a request arrives, a restart is due or the next heartbeat check."""
@@ -502,25 +556,62 @@ class Supervisor:
         new_doors = {d.id: d for d in new.doors}
         with self._lock:
             self.config = new
-            for door_id in plan.removed:
-                self._retire(self.slots[door_id], now, then="remove")
-            for door_id in plan.changed:
-                self._retire(self.slots[door_id], now, then="start", replacement=new_doors[door_id])
-            for door_id in plan.unchanged:
-                self.slots[door_id].door = new_doors[door_id]  # equal, but the new object is the current one
-            for door_id in plan.added:
-                if door_id in self.slots:  # removed by an earlier reload, still stopping: start after it
-                    self.slots[door_id].then, self.slots[door_id].replacement = "start", new_doors[door_id]
-                    continue
-                slot = self.slots[door_id] = _Slot(new_doors[door_id])
-                self._spawn(slot)
+            if new.doors_per_worker > 1:
+                self._apply_groups(new, plan, now)
+            else:
+                self._apply_doors(new_doors, plan, now)
         self.log.info("reloaded", fields={"added": list(plan.added), "removed": list(plan.removed),
                                           "changed": list(plan.changed), "unchanged": len(plan.unchanged)})
         self._publish("reloaded", details={"added": list(plan.added), "removed": list(plan.removed),
                                            "changed": list(plan.changed)})
 
+    def _apply_doors(self, new_doors: dict[str, DoorSpec], plan: ReloadPlan, now: float) -> None:
+        for door_id in plan.removed:
+            self._retire(self.slots[door_id], now, then="remove")
+        for door_id in plan.changed:
+            self._retire(self.slots[door_id], now, then="start", replacement=(new_doors[door_id],))
+        for door_id in plan.unchanged:
+            self.slots[door_id].doors = (new_doors[door_id],)  # equal, but the new object is the current one
+        for door_id in plan.added:
+            if door_id in self.slots:  # removed by an earlier reload, still stopping: start after it
+                self.slots[door_id].then, self.slots[door_id].replacement = "start", (new_doors[door_id],)
+                continue
+            slot = self.slots[door_id] = _Slot((new_doors[door_id],))
+            self._spawn(slot)
+
+    def _apply_groups(self, new: SiteConfig, plan: ReloadPlan, now: float) -> None:
+        """A group with a removed or changed door restarts (with its other doors); the others are not
+        touched. Added doors go where their old process still runs (a door re-added while its removal
+        is in progress: never two processes on one port), then into groups restarting anyway, then
+        into new groups."""
+        new_doors = {d.id: d for d in new.doors}
+        n = new.doors_per_worker
+        gone, changed = set(plan.removed), set(plan.changed)
+        for slot in self.slots.values():
+            stopping = slot.stop_deadline is not None
+            current = (slot.replacement or ()) if stopping else slot.doors
+            nxt = tuple(new_doors[d.id] for d in current if d.id not in gone)
+            if stopping:
+                slot.then, slot.replacement = ("start", nxt) if nxt else ("remove", None)
+            elif len(nxt) != len(current) or any(d.id in changed for d in current):
+                self._retire(slot, now, then="start" if nxt else "remove", replacement=nxt or None)
+            else:
+                slot.doors = nxt  # equal, but the new objects are the current ones
+        added = [new_doors[i] for i in plan.added]
+        for door in list(added):
+            owner = next((s for s in self.slots.values() if s.stop_deadline is not None
+                          and door.id in s.door_ids), None)
+            if owner is not None:
+                owner.then, owner.replacement = "start", (*(owner.replacement or ()), door)
+                added.remove(door)
+        for slot in self.slots.values():
+            while added and slot.stop_deadline is not None and slot.then == "start" \
+                    and len(slot.replacement or ()) < n:
+                slot.replacement = (*(slot.replacement or ()), added.pop(0))
+        self._new_groups(added)
+
     def _retire(self, slot: _Slot, now: float, *, then: Literal["remove", "start"],
-                replacement: DoorSpec | None = None) -> None:
+                replacement: tuple[DoorSpec, ...] | None = None) -> None:
         slot.then, slot.replacement = then, replacement
         slot.next_start = None
         if slot.process is None:  # backing off: nothing to stop
@@ -581,9 +672,10 @@ class Supervisor:
     def status(self, event: str = "status", door: str | None = None,
                details: dict[str, Any] | None = None) -> dict[str, Any]:
         """The status document published on `site/<site>/gateway/status` (docs/config.md)."""
+        workers: dict[str, dict[str, Any]] = {}
         with self._lock:
-            workers = {
-                door_id: {
+            for key, s in self.slots.items():
+                entry: dict[str, Any] = {
                     "state": s.state,
                     "pid": s.process.pid if s.process is not None else None,
                     "restarts": s.restarts,
@@ -591,8 +683,12 @@ class Supervisor:
                     "last_exit": s.last_exit,
                     "since": s.since,
                 }
-                for door_id, s in self.slots.items()
-            }
+                if s.grouped:
+                    entry["group"] = key
+                # a door re-added while its group stops is listed with that group (it starts after it)
+                waiting = [d.id for d in (s.replacement or ()) if d.id not in s.door_ids]
+                for door_id in (*s.door_ids, *waiting):
+                    workers[door_id] = dict(entry)
         doc: dict[str, Any] = {"schema": STATUS_SCHEMA, "site": self.config.site, "time": time.time(),
                                "event": event, "pid": os.getpid()}
         if door is not None:
@@ -610,7 +706,7 @@ class Supervisor:
             self.log.warning("status not published", fields={"error": str(exc), "event": event})
 
     def _door_log(self, slot: _Slot) -> logs.DoorLogger:
-        return logs.door_logger(__name__, slot.door.id, self.config.site)
+        return logs.door_logger(__name__, GROUP_SEPARATOR.join(slot.door_ids), self.config.site)
 
 
 def _exit_reason(exitcode: int | None) -> dict[str, Any]:
@@ -625,7 +721,7 @@ def _default_context(target: str) -> BaseContext:
     milliseconds instead of re-importing numpy and zenoh, yet never inherits the router's threads."""
     ctx = multiprocessing.get_context("forkserver")
     module = target.partition(":")[0]
-    ctx.set_forkserver_preload([module])
+    ctx.set_forkserver_preload([module])  # a group's module imports the door worker's
     return ctx
 
 

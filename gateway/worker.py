@@ -1,7 +1,9 @@
 """One door's worker: serial link -> calibration -> estimator -> closing verdict -> events -> Zenoh.
 
 `worker_main` is the supervisor's process target; `run_worker` is the same loop for one door in
-any thread (tests run it in-process). Per loop turn (at most `TICK_S`):
+any thread (tests run it in-process). A worker group (gateway/worker_group.py) runs several
+`DoorWorker`s in one process on one Zenoh session and one serial reader, turning each once per
+batch (`open`, `turn`, `close`). Per loop turn (at most `TICK_S`):
 
 1. messages from the `SerialLink` go through the door's `DoorTracker` (pipeline + event detector);
 2. the link's health and the detector's timers (offline, held open) are checked;
@@ -51,7 +53,7 @@ from gateway.pipeline import BOOT_CLOCK_US, JOINED_AT_BOOT_S, DoorConfig, DoorPi
 from gateway.state_store import DoorStore
 from gateway.teach import Teacher
 from sensors.calibration import CalibrationDocument, CalibrationRefused, StillnessPolicy, calibrate_stationary
-from sensors.link import LinkState, SerialLink
+from sensors.link import LinkState, PortReader, SerialLink
 from sensors.protocol.commands import encode_command
 from sensors.samples import Hello, TimedSample
 
@@ -130,8 +132,13 @@ class DoorWorker:
     """The loop of one door; `run()` returns when `stop` is set."""
 
     def __init__(self, site: SiteConfig, door: DoorSpec, stop: threading.Event | Any,
-                 heartbeat: Callable[[], None] | None = None) -> None:
+                 heartbeat: Callable[[], None] | None = None, *, session: zenoh.Session | None = None,
+                 port_reader: PortReader | None = None) -> None:
+        """`session` and `port_reader`: a worker group's, shared with its other doors (this door
+        declares its keys on the session and never closes it)."""
         self.site, self.door, self.stop = site, door, stop
+        self._shared_session = session is not None
+        self.port_reader = port_reader
         self._beat = heartbeat
         self.log = logs.door_logger(__name__, door.id, site.site)
         self.store = DoorStore(site.state_dir, door.id, history_s=site.event_history_s)
@@ -154,7 +161,7 @@ class DoorWorker:
         self._next_beat = 0.0
         self._next_persist = 0.0
         self._next_housekeeping = 0.0
-        self.session: zenoh.Session | None = None
+        self.session: zenoh.Session | None = session
         self.bus: DoorBus | None = None
         self.board: Any = None
         self.link: SerialLink | None = None
@@ -166,18 +173,37 @@ class DoorWorker:
     # -- lifecycle ------------------------------------------------------------------------------------
     def run(self) -> int:
         try:
-            if not self._open_session():
+            if not self.open():
                 return 0  # stopped before the router could be reached
-            self._open_board()
-            self._start_tracker()
-            self._announce_restore()
             while not self.stop.is_set():
                 self._turn()
             return 0
         finally:
-            self._shutdown()
+            self.close()
+
+    def open(self) -> bool:
+        """Session (unless shared), keys, board, tracker, the restored state; False if stopped first.
+        Raises what stops the door (after `close()` is due all the same)."""
+        if not self._open_session():
+            return False
+        self._open_board()
+        self._start_tracker()
+        self._announce_restore()
+        return True
+
+    def turn(self, msgs: list[object]) -> None:
+        """One turn over messages read by the caller (a worker group's batch of this door's link)."""
+        self._turn(msgs)
+
+    def close(self) -> None:
+        """Flush, persist, answer what is pending, and close what this door opened."""
+        self._shutdown()
 
     def _open_session(self) -> bool:
+        if self._shared_session:
+            assert self.session is not None
+            self._declare_bus(self.session)
+            return True
         while not self.stop.is_set():
             self.beat()
             try:
@@ -187,12 +213,15 @@ class DoorWorker:
                     "endpoints": list(self.site.zenoh.worker_endpoints()), "error": str(exc)})
                 self.stop.wait(SESSION_RETRY_S)
                 continue
-            self.bus = DoorBus(self.session, self.site, self.door, snapshot=self.state_payload,
-                               journal=lambda: self.store.journal(time.time()),
-                               on_calibrate=self._calibrations.put, on_grant=self._grants.put,
-                               on_closing=self._closing_queries.put, on_teach=self._teach_queries.put)
+            self._declare_bus(self.session)
             return True
         return False
+
+    def _declare_bus(self, session: zenoh.Session) -> None:
+        self.bus = DoorBus(session, self.site, self.door, snapshot=self.state_payload,
+                           journal=lambda: self.store.journal(time.time()),
+                           on_calibrate=self._calibrations.put, on_grant=self._grants.put,
+                           on_closing=self._closing_queries.put, on_teach=self._teach_queries.put)
 
     def _open_board(self) -> None:
         sim = self.door.sim
@@ -210,8 +239,9 @@ class DoorWorker:
         # The link's reader thread, not inline reads: when this loop is starved (an overloaded
         # gateway) the thread keeps emptying the port into the link's queue, so samples are late
         # rather than lost in a full kernel buffer; inline saved no measurable CPU (docs/performance.md).
-        # Samples come in batches of READ_BATCH_S: one wake-up of each thread per batch.
-        self.link = SerialLink(port, self.door.baud, batch_s=READ_BATCH_S)
+        # Samples come in batches of READ_BATCH_S: one wake-up of each thread per batch. In a group
+        # the group's reader reads every door's port in one thread, with the same batches.
+        self.link = SerialLink(port, self.door.baud, batch_s=READ_BATCH_S, reader=self.port_reader)
 
     def _pipeline(self, calibration: CalibrationDocument | None, *, at_frame: bool = True) -> DoorPipeline:
         config = DoorConfig(kind=self.door.kind, radius_m=self.door.radius_m, axis_map=self.door.axis_map,
@@ -280,7 +310,7 @@ class DoorWorker:
             self.board.stop()
         if self.bus is not None:
             self.bus.close()
-        if self.session is not None:
+        if self.session is not None and not self._shared_session:
             try:
                 self.session.close()
             except zenoh.ZError as exc:
@@ -294,9 +324,10 @@ class DoorWorker:
             self._next_beat = now + HEARTBEAT_S
 
     # -- one turn -------------------------------------------------------------------------------------
-    def _turn(self) -> None:
+    def _turn(self, msgs: list[object] | None = None) -> None:
         assert self.link is not None and self.tracker is not None
-        msgs = self.link.read(timeout=TICK_S)
+        if msgs is None:
+            msgs = self.link.read(timeout=TICK_S)
         now = time.time()
         events: list[DoorEvent] = []
         if self._first_rest is not None:

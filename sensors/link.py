@@ -25,6 +25,14 @@ HELLO, and closes, backs off and reconnects when `read()` meets a failure; other
 `socket://`) and files are read by the thread as always. The worker does not use it: when its loop
 is starved, samples wait in the port and are lost when it overflows (docs/performance.md).
 
+Shared reader (`reader=PortReader(...)`, the worker groups'): one thread reads the POSIX ports of
+many links, with one select over all of them and one batch sleep for all, and wakes its consumer
+once per batch (`PortReader.wait`) instead of once per port: a process serving 8 doors then wakes
+twice per batch, not sixteen times. Each link keeps its own thread for opening, HELLO, backoff and
+reconnecting; while its port is open that thread sleeps, and a read failure the shared reader meets
+is handed back to it. Other ports and files are read by the link's own thread as always, and
+`PortReader.wait` returns for their messages too.
+
 Overflow policy: the queue between the reader thread and `read()` is bounded (`queue_size`
 messages). For a live port the oldest message is dropped and counted under `queue_overflow`
 (fresh data matters more than stale data for alarms; the count makes the loss visible). A file
@@ -169,6 +177,7 @@ class SerialLink:
         timebase: Timebase | None = None,
         inline: bool = False,
         batch_s: float = 0.0,
+        reader: PortReader | None = None,
     ) -> None:
         if not isinstance(port, str) or not port:
             raise ValueError(f"serial link: port must be a non-empty path or URL, not {port!r}")
@@ -183,6 +192,8 @@ class SerialLink:
             )
         if not (isinstance(batch_s, int | float) and 0.0 <= batch_s <= MAX_BATCH_S):
             raise ValueError(f"serial link {port}: batch_s must lie in [0, {MAX_BATCH_S}] s, not {batch_s!r}")
+        if inline and reader is not None:
+            raise ValueError(f"serial link {port}: inline reads and a shared reader exclude each other")
         if file_speed is not None and not file_speed > 0:
             raise ValueError(f"serial link {port}: file_speed must be positive or None, not {file_speed}")
         self.port = port
@@ -200,6 +211,7 @@ class SerialLink:
         self._is_file = _is_regular_file(port)
         self._inline = inline
         self._batch_s = float(batch_s)
+        self._reader = reader
         # Inline mode: the open port's (fd, abort pipe) lent to read(), the error read() met, and
         # how many read() calls are in a select on it (close() waits for them before closing it).
         self._lent: tuple[int, int] | None = None
@@ -392,6 +404,9 @@ class SerialLink:
         if self._inline:
             self._lend(fd, abort)
             return
+        if self._reader is not None:
+            self._share(fd, abort)
+            return
         batch = self._batch_s
         while not self._stop.is_set():
             data = _read_fd(fd, abort, FD_WAIT_S)
@@ -414,6 +429,30 @@ class SerialLink:
             self._lender.wait_for(lambda: self._lent_readers == 0, FD_WAIT_S)
         if error is not None and not self._stop.is_set():
             raise error
+
+    def _share(self, fd: int, abort: int) -> None:
+        """Shared reader: the `PortReader` reads the port until it fails (raised here, so the failure
+        is handled like the thread's own) or the link is closed; this thread sleeps meanwhile."""
+        reader = self._reader
+        assert reader is not None
+        with self._cond:
+            self._lent_error = None
+        reader.attach(self, fd)
+        try:
+            with self._cond:
+                self._lender.wait_for(lambda: self._lent_error is not None or self._stop.is_set())
+                error, self._lent_error = self._lent_error, None
+        finally:
+            reader.detach(fd)  # returns once the reader is out of this descriptor: it may be closed
+        if error is not None and not self._stop.is_set():
+            raise error
+
+    def _shared_failed(self, error: serial.SerialException) -> None:
+        """The shared reader's read of this link's port failed: the link's thread reconnects."""
+        with self._cond:
+            if self._lent_error is None:
+                self._lent_error = error
+            self._lender.notify_all()
 
     def _read_lent(self, fd: int, abort: int, timeout: float) -> list[Message]:
         """Inline mode, on the consumer's thread: messages of what arrives within `timeout` s."""
@@ -536,9 +575,10 @@ class SerialLink:
                 self._put_live(out)
         return out
 
-    def _put_live(self, msgs: list[Message]) -> None:
+    def _put_live(self, msgs: list[Message], *, wake_reader: bool = True) -> None:
         """A live port's batch: one lock and one wake-up of the consumer for all of it; the oldest
-        messages beyond `queue_size` are dropped and counted, as one at a time would."""
+        messages beyond `queue_size` are dropped and counted, as one at a time would. A shared
+        reader wakes its consumer itself, once for all its ports (`wake_reader=False`)."""
         with self._cond:
             self._queue.extend(msgs)
             excess = len(self._queue) - self._queue_size
@@ -548,6 +588,8 @@ class SerialLink:
                 with self._lock:
                     self._overflow += excess
             self._cond.notify_all()
+        if wake_reader and self._reader is not None:
+            self._reader.notify()
 
     def _put(self, msg: Message, *, blocking: bool) -> None:
         with self._cond:
@@ -561,6 +603,8 @@ class SerialLink:
                     self._overflow += 1
             self._queue.append(msg)
             self._cond.notify_all()
+        if self._reader is not None:
+            self._reader.notify()
 
     def _finished(self) -> bool:
         return self._state in (LinkState.ENDED, LinkState.CLOSED) or self._stop.is_set()
@@ -593,6 +637,125 @@ class SerialLink:
         drops = self._stream.drops()
         drops[QUEUE_OVERFLOW] = self._overflow
         return drops, self._stream.timebase.stats.lost_samples
+
+
+class PortReader:
+    """One thread that reads the POSIX ports of many `SerialLink(reader=...)`s; see the module docstring.
+
+    After a pass that read anything it sleeps `batch_s` (the ports' kernel buffers hold seconds of
+    a board's lines), so every port is read once per batch; `wait()` wakes the consumer once per
+    such pass. A port whose read fails is handed back to its link (which closes it, backs off and
+    reconnects) and leaves the others alone."""
+
+    def __init__(self, batch_s: float = 0.0, *, name: str = "port-reader") -> None:
+        if not (isinstance(batch_s, int | float) and 0.0 <= batch_s <= MAX_BATCH_S):
+            raise ValueError(f"port reader: batch_s must lie in [0, {MAX_BATCH_S}] s, not {batch_s!r}")
+        self._batch_s = float(batch_s)
+        self._ports: dict[int, SerialLink] = {}
+        self._ports_lock = threading.Lock()  # held by the thread while it reads: detach waits for it
+        self._ready = threading.Condition()
+        self._fresh = False
+        self._closed = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def wait(self, timeout: float) -> bool:
+        """Until messages were queued on any link since the last call (True), at most `timeout` s."""
+        with self._ready:
+            if not self._fresh:
+                self._ready.wait_for(lambda: self._fresh or self._closed.is_set(), timeout)
+            fresh, self._fresh = self._fresh, False
+        return fresh
+
+    def notify(self) -> None:
+        """Messages were queued (a link's own thread, or this reader's pass)."""
+        with self._ready:
+            self._fresh = True
+            self._ready.notify_all()
+
+    def attach(self, link: SerialLink, fd: int) -> None:
+        with self._ports_lock:
+            self._ports[fd] = link
+        self._poke()
+
+    def detach(self, fd: int) -> None:
+        """Forget `fd`; when this returns the reader is not reading it (its owner may close it)."""
+        with self._ports_lock:
+            self._ports.pop(fd, None)
+        self._poke()
+
+    def close(self, timeout: float = 2.0) -> None:
+        self._closed.set()
+        self._poke()
+        self._thread.join(timeout)
+        with self._ready:
+            self._ready.notify_all()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _poke(self) -> None:
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._wake_w, b"\0")
+
+    def _drain_wake(self) -> None:
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.read(self._wake_r, 4096)
+
+    def _run(self) -> None:
+        while not self._closed.is_set():
+            with self._ports_lock:
+                fds = list(self._ports)
+            try:
+                ready, _, _ = select.select([self._wake_r, *fds], [], [], FD_WAIT_S)
+            except OSError as exc:  # a descriptor closed under the select (EBADF): look again
+                if exc.errno not in (errno.EBADF, *_RETRY_ERRNOS):
+                    log.error("port reader: select failed: %s", exc)
+                    self._closed.wait(0.1)
+                continue
+            if self._wake_r in ready:
+                self._drain_wake()
+            if self._pass([fd for fd in ready if fd != self._wake_r]):
+                self.notify()
+                if self._batch_s:
+                    self._closed.wait(self._batch_s)
+
+    def _pass(self, ready: list[int]) -> bool:
+        """Read every ready port once; True if any link queued messages."""
+        delivered = False
+        with self._ports_lock:
+            for fd in ready:
+                link = self._ports.get(fd)
+                if link is None:
+                    continue  # detached since the select
+                try:
+                    data = os.read(fd, READ_CHUNK)
+                except OSError as exc:
+                    if exc.errno in _RETRY_ERRNOS:
+                        continue
+                    self._failed(fd, link, serial.SerialException(f"read failed: {exc}"))
+                    continue
+                if not data:
+                    self._failed(fd, link, serial.SerialException(
+                        "device reports readiness to read but returned no data "
+                        "(device disconnected or multiple access on port?)"))
+                    continue
+                try:
+                    out = link._ingest(data, blocking=False, enqueue=False)
+                except Exception as exc:  # one link's fault must not stop the others' reads
+                    log.exception("%s: decoding failed", link.port)
+                    self._failed(fd, link, serial.SerialException(f"decoding failed: {exc!r}"))
+                    continue
+                if out:
+                    link._put_live(out, wake_reader=False)
+                    delivered = True
+        return delivered
+
+    def _failed(self, fd: int, link: SerialLink, error: serial.SerialException) -> None:
+        self._ports.pop(fd, None)  # a dead port stays readable: never select it again
+        link._shared_failed(error)
 
 
 def _read_fd(fd: int, abort: int, timeout: float) -> bytes | None:
