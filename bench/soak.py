@@ -26,10 +26,10 @@ minutes); tests/test_faults*.py cover the fault paths quickly.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -148,6 +148,7 @@ def offline(hours: float, odr: float, seed: int) -> list[dict[str, Any]]:
 
 
 WRAP_US = 1 << 32  # the board's t_us is a 32-bit µs counter (wraps every 71.6 min)
+BACKLOG_S = 5.0  # about what the pty holds of a 52 Hz board at 1x (~19 kB of 66-byte sentences: 5.5 s)
 
 
 def unwrap_near(t_us: int, ref: int) -> int:
@@ -155,38 +156,118 @@ def unwrap_near(t_us: int, ref: int) -> int:
     return t_us + round((ref - t_us) / WRAP_US) * WRAP_US
 
 
-class BoardTruth:
-    """The live board's own day, re-simulated hour by hour: the virtual board advances its
-    `Simulation` in steps of `sim_step_s` board seconds, and the simulator is not invariant to how
-    its time is cut into `run()` calls (the sensor-noise stream feeds the timestamp jitter too, and the
-    closer's viscosity follows the temperature once per physics block), so only the same steps give
-    the same samples, t_us and leaf. Times are unwrapped (int64 µs) so hours compare and sort."""
+def unwrap_before(t_us: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The latest unwrapped board time at or before `ref` whose low 32 bits are `t_us`: right for a
+    sample the board had already streamed when the board's clock read `ref`, however far (< 71.6
+    min) the host lagged behind it."""
+    t = np.asarray(t_us, dtype=np.int64)
+    return t + np.floor_divide(np.asarray(ref, dtype=np.int64) - t, WRAP_US) * WRAP_US
 
-    def __init__(self, seed: int, odr: float) -> None:
-        from sensors.virtual_board import VirtualBoard
 
-        self.step_s = float(inspect.signature(VirtualBoard).parameters["sim_step_s"].default)
-        self.sim = Simulation(scenarios()["office-day"], seed=seed, odr_hz=odr)
-        self.last_us = 0  # unwrapped t_us of the last sample simulated
+class TruthFile:
+    """The `board --truth` file (docs/cli.md, "board"), read as the board writes it: every sample
+    the board streamed (its t_us unwrapped in order, its true angle), the simulator's closings,
+    and per batch the host time it fell due, how late the board was, and the board's counters.
+    Samples are kept until `trim()`; the per-batch columns (a few per 0.01 s) for the whole run."""
 
-    def hour(self) -> tuple[np.ndarray, np.ndarray, list[int]]:
-        """(unwrapped t_us, true angle, unwrapped impact t_us of each closing) of the next hour."""
-        t_parts: list[np.ndarray] = []
-        a_parts: list[np.ndarray] = []
-        impacts: list[tuple[int, int]] = []  # (wrapped impact t_us, samples of the hour so far)
-        n = 0
-        for _ in range(round(3600.0 / self.step_s)):
-            c = self.sim.run(self.step_s)
-            t_parts.append(c.t_us)
-            a_parts.append(c.angle_deg)
-            n += len(c.t_us)
-            impacts += [(e["t_impact_us"], n) for e in c.events.get("closings", [])]
-        raw = np.concatenate(t_parts).astype(np.int64)
-        wraps = np.concatenate(([0], np.cumsum(np.diff(raw) < 0)))
-        t = raw + (unwrap_near(int(raw[0]), self.last_us) - raw[0]) + wraps * WRAP_US
-        self.last_us = int(t[-1])
-        # A closing is reported by the run() that passed its impact: unwrap it near that call's samples.
-        return t, np.concatenate(a_parts), [unwrap_near(u, int(t[max(n - 1, 0)])) for u, n in impacts]
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.header: dict[str, Any] | None = None
+        self._f: Any = None
+        self._rest = b""
+        self._epoch = 0  # wraps seen so far
+        self._last_raw = -1
+        self.t: list[np.ndarray] = []  # unwrapped t_us of the samples, per batch
+        self.angle: list[np.ndarray] = []
+        self.closings: list[tuple[int, str]] = []  # (unwrapped impact t_us, outcome)
+        cols = ("wall", "late_s", "first_us", "newest_us", "sent", "dropped", "unsent")
+        self.cols: dict[str, list[float]] = {c: [] for c in cols}
+
+    def poll(self) -> None:
+        if self._f is None:
+            if not self.path.exists():
+                return
+            self._f = self.path.open("rb")
+        data = self._rest + self._f.read()
+        *lines, self._rest = data.split(b"\n")
+        for line in lines:
+            rec = json.loads(line)
+            if self.header is None:
+                self.header = rec
+                continue
+            self._batch(rec)
+
+    def _batch(self, rec: dict[str, Any]) -> None:
+        raw = np.asarray(rec["t_us"], dtype=np.int64)
+        newest = self.newest_us
+        if len(raw):
+            # A dense stream (one sample per 1/ODR s): a wrap shows as t_us going backwards.
+            prev = np.concatenate(([self._last_raw], raw)) if self._last_raw >= 0 else raw
+            steps = np.diff(prev)
+            wraps = np.cumsum(steps < -(WRAP_US // 2))
+            if self._last_raw < 0:
+                wraps = np.concatenate(([0], wraps))
+            t = raw + (self._epoch + wraps) * WRAP_US
+            self._epoch += int(wraps[-1])
+            self._last_raw = int(raw[-1])
+            self.t.append(t)
+            self.angle.append(np.asarray(rec["angle_deg"], dtype=float))
+            newest = int(t[-1])
+        self.closings += [(int(unwrap_before(np.int64(c["t_impact_us"]), np.int64(newest))), c["outcome"])
+                          for c in rec["closings"]]
+        c = self.cols
+        c["wall"].append(rec["wall"])
+        c["late_s"].append(rec["late_s"])
+        c["first_us"].append(int(self.t[-1][0]) if len(raw) else newest)
+        c["newest_us"].append(newest)
+        for k in ("sent", "dropped", "unsent"):
+            c[k].append(rec[k])
+
+    @property
+    def newest_us(self) -> int:
+        return int(self.cols["newest_us"][-1]) if self.cols["newest_us"] else -1
+
+    @property
+    def first_us(self) -> int:
+        return int(self.t[0][0]) if self.t else -1
+
+    def board_clock_at(self, host_s: np.ndarray) -> np.ndarray:
+        """The board's newest streamed t_us at each host monotonic time (a sample's batch falls due
+        before its sentences are written, so a received sample is at or before this)."""
+        i = np.searchsorted(np.asarray(self.cols["wall"]), host_s, side="right") - 1
+        return np.asarray(self.cols["newest_us"], dtype=np.int64)[np.clip(i, 0, None)]
+
+    def due_at(self, t_us: np.ndarray) -> np.ndarray:
+        """The host time each sample's batch fell due at the board."""
+        i = np.searchsorted(np.asarray(self.cols["first_us"], dtype=np.int64), t_us, side="right") - 1
+        return np.asarray(self.cols["wall"])[np.clip(i, 0, None)]
+
+    def counters(self, t_us: int) -> dict[str, float]:
+        """The board's cumulative counters after the batch that streamed board time `t_us`."""
+        first = np.asarray(self.cols["first_us"], dtype=np.int64)
+        i = max(int(np.searchsorted(first, t_us, side="right")) - 1, 0)
+        return {k: self.cols[k][i] for k in ("sent", "dropped", "unsent")}
+
+    def samples(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """(t_us, true angle) of the samples streamed in [lo, hi)."""
+        if not self.t:
+            return np.zeros(0, np.int64), np.zeros(0)
+        t, a = np.concatenate(self.t), np.concatenate(self.angle)
+        keep = (t >= lo) & (t < hi)
+        return t[keep], a[keep]
+
+    def late_max(self, lo: int, hi: int) -> float:
+        first = np.asarray(self.cols["first_us"], dtype=np.int64)
+        late = np.asarray(self.cols["late_s"])[(first >= lo) & (first < hi)]
+        return float(late.max()) if len(late) else math.nan
+
+    def trim(self, before: int) -> None:
+        while self.t and self.t[0][-1] < before:
+            del self.t[0], self.angle[0]
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
 
 
 def match_closings(impacts: list[int], closed_us: list[int], window_us: int) -> tuple[int, list[int]]:
@@ -204,11 +285,38 @@ def match_closings(impacts: list[int], closed_us: list[int], window_us: int) -> 
     return paired, extra
 
 
-def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, Any]]:
-    """Every received angle is compared with the truth of the very sample it was computed at (same
-    unwrapped t_us), and hours are the board's hours, not the host's: the daemon starts seconds
-    (x speed) after this process, and at 30x a verdict published at the host's hour boundary can
-    belong to either board hour."""
+def cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of a live process (nan when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError, TypeError):
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def start_board(tmp: Path, seed: int, odr: float, speed: float,
+                backlog_s: float) -> tuple[subprocess.Popen[bytes], str]:
+    """`python -m gateway board` in its own process (its physics off the worker's GIL), booting when
+    the worker first writes to the port, writing its truth to tmp/truth.jsonl; returns (process, pty)."""
+    board = subprocess.Popen(
+        [sys.executable, "-m", "gateway", "board", "office-day", "--seed", str(seed), "--odr", f"{odr:g}",
+         "--speed", f"{speed:g}", "--backlog-s", f"{backlog_s:g}", "--wait-for-host",
+         "--truth", str(tmp / "truth.jsonl")],
+        stdout=subprocess.PIPE, stderr=(tmp / "board.log").open("wb"), cwd=ROOT)
+    assert board.stdout is not None
+    ready, _, _ = select.select([board.stdout], [], [], 30.0)
+    line = board.stdout.readline().decode().strip() if ready else ""
+    if not line.startswith("/"):
+        board.kill()
+        why = (tmp / "board.log").read_text()[-2000:]
+        raise RuntimeError(f"the board did not print its port within 30 s: {why}")
+    return board, line
+
+
+def live(hours: float, odr: float, seed: int, speed: float, backlog_s: float) -> list[dict[str, Any]]:
+    """The board runs in its own process (`gateway board`, as a real board is its own device) and
+    writes the truth of every sample it streams; every received angle is compared with the truth of
+    the very sample it was computed at (same unwrapped t_us), and hours are the board's hours."""
     import zenoh
 
     from gateway import bus, keys
@@ -217,22 +325,23 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
     from scale import free_port  # bench/scale.py
 
     site = "soak"
-    with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="soak-") as tmp_name:
+        tmp = Path(tmp_name)
+        board, pty = start_board(tmp, seed, odr, speed, backlog_s)
+        truth = TruthFile(tmp / "truth.jsonl")
+        sim = Simulation(scenarios()["office-day"], seed=seed, odr_hz=odr).header()
         endpoint = f"tcp/127.0.0.1:{free_port()}"
-        cfg = Path(tmp) / "site.toml"
+        cfg = tmp / "site.toml"
+        # The leaf's radius and the board's axes as an installer measures them (the simulator's).
         cfg.write_text(f'site = "{site}"\nstate_dir = "{tmp}/state"\n[zenoh]\nlisten = ["{endpoint}"]\n'
                        f'[[door]]\nid = "soak"\nname = "soak"\nkind = "door"\nnumber = 1\n'
-                       f'port = "sim:office-day?seed={seed}&speed={speed:g}"\nodr_hz = {odr:g}\n')
-        log = (Path(tmp) / "daemon.log").open("wb")
+                       f'port = "{pty}"\nodr_hz = {odr:g}\nradius_m = {sim["radius_m"]}\n'
+                       f'axis_map = "{sim["axis_map"]}"\n')
+        log = (tmp / "daemon.log").open("wb")
         proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(cfg)],
                                 stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
         lock = threading.Lock()
-        angles: list[tuple[int, float, bool]] = []  # (unwrapped t_us, angle, still), in arrival order
-        newest = [0]  # newest unwrapped t_us received
-        # How far the received board time fell behind speed x the host's time since the first angle
-        # (the worker, and the virtual board inside it, starved of CPU): board seconds, worst per hour.
-        first: list[tuple[float, int]] = []
-        lag_max = [0.0]
+        angles: list[tuple[int, float, bool, float]] = []  # (raw t_us, angle, still, host s), arrival order
         events: dict[str, dict[str, Any]] = {}
         session = None
         try:
@@ -249,101 +358,160 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
                 a = json.loads(sample.payload.to_bytes())
                 now = time.monotonic()
                 with lock:
-                    newest[0] = t = unwrap_near(a["t_us"], newest[0])
-                    angles.append((t, a["angle_deg"], a["still"]))
-                    if not first:
-                        first.append((now, t))
-                    lag_max[0] = max(lag_max[0], (now - first[0][0]) * speed - (t - first[0][1]) / 1e6)
+                    angles.append((a["t_us"], a["angle_deg"], a["still"], now))
 
             def on_event(e: dict[str, Any]) -> None:
+                now = time.monotonic()
                 with lock:
                     if e["id"] not in events:
-                        t = e.get("t_us")
-                        e["_t"] = unwrap_near(t, newest[0]) if isinstance(t, int) else newest[0]
+                        e["_host"] = now
                         events[e["id"]] = e
 
             subs = [session.declare_subscriber(keys.angle(site, "soak"), on_angle),
                     bus.subscribe_events(session, site, on_event)]
             started = time.time()
-            truth = BoardTruth(seed, odr)
             settle_us = round(30e6)  # a verdict comes seconds of board time after its impact
             rows: list[dict[str, Any]] = []
-            lost_before = 0
-            hour_start, pending = 0, 0  # board µs where this hour starts; angles[pending:] unmatched
+            lost_before, pids, worker_pid = 0, set(), None
+            cpu_before = {"worker": 0.0, "board": cpu_s(board.pid)}
+            host_before = time.monotonic()
+            counters_before = {"sent": 0, "dropped": 0, "unsent": 0}
+            deadline = time.monotonic() + 60
+            while truth.first_us < 0:  # the board boots when the worker first writes to it
+                truth.poll()
+                if time.monotonic() > deadline or proc.poll() is not None or board.poll() is not None:
+                    raise RuntimeError(f"the board never booted: {(tmp / 'daemon.log').read_text()[-2000:]}")
+                time.sleep(0.2)
+            t0 = truth.first_us
             for hour in range(1, math.ceil(hours) + 1):
-                t_true, a_true, impacts = truth.hour()
-                hour_end = int(t_true[-1])
-                # Wait for the board to pass the hour (and its last closing to be decided); a stalled
-                # daemon gets twice the hour's wall time before the row is written with what came.
+                lo, hi = t0 + (hour - 1) * 3_600_000_000, t0 + hour * 3_600_000_000
+                # Wait for the board to pass the hour and the daemon's angles to follow it (and the
+                # hour's last closing to be decided); a stalled daemon gets twice the hour's wall time.
                 wait_until = time.monotonic() + 2 * 3600.0 / speed + 60.0
-                while (newest[0] < hour_end + settle_us and time.monotonic() < wait_until
-                       and proc.poll() is None):
+                while time.monotonic() < wait_until and proc.poll() is None and board.poll() is None:
+                    truth.poll()
+                    with lock:
+                        last = angles[-1] if angles else None
+                    if (truth.newest_us >= hi + settle_us and last is not None
+                            and unwrap_before(np.int64(last[0]), truth.board_clock_at(np.array([last[3]]))[0])
+                            >= hi + settle_us):
+                        break
                     time.sleep(0.5)
+                truth.poll()
                 state: dict[str, Any] = {}
                 for r in session.get(keys.state(site, "soak"), timeout=5.0):
                     if r.ok is not None:
                         state = json.loads(r.ok.payload.to_bytes())
+                if state.get("pid") != worker_pid:  # a new worker (or the first): its CPU from its start
+                    worker_pid, cpu_before["worker"] = state.get("pid"), 0.0
+                    pids.add(worker_pid)
                 with lock:
-                    got = [a for a in angles[pending:] if a[0] <= hour_end]
-                    pending += len(got)
-                    mine = [e for e in events.values() if hour_start < e["_t"] <= hour_end
-                            and e.get("_hour") is None]
-                    for e in mine:
-                        e["_hour"] = hour
-                    lag, lag_max[0] = lag_max[0], 0.0
-                t_got = np.array([a[0] for a in got], dtype=np.int64)
-                i = np.clip(np.searchsorted(t_true, t_got), 0, len(t_true) - 1)
-                hit = t_true[i] == t_got
+                    arrived, angles[:] = list(angles), []
+                got_t = unwrap_before(np.array([a[0] for a in arrived], dtype=np.int64),
+                                      truth.board_clock_at(np.array([a[3] for a in arrived])))
+                mine = got_t < hi
+                with lock:
+                    angles[:0] = [a for a, m in zip(arrived, mine, strict=True) if not m]  # next hour's
+                    fresh = [e for e in events.values() if "_t" not in e]
+                for e in fresh:  # events: unwrapped against the board's clock when they arrived
+                    ref = truth.board_clock_at(np.array([e["_host"]]))[0]
+                    t_ev = e.get("t_us")
+                    e["_t"] = int(unwrap_before(np.int64(t_ev), ref) if isinstance(t_ev, int) else ref)
+                mine_ev = [e for e in events.values() if e.get("_hour") is None and e["_t"] < hi]
+                for e in mine_ev:
+                    e["_hour"] = hour
+                got = [a for a, m in zip(arrived, mine, strict=True) if m]
+                t_got = got_t[mine]
+                t_true, a_true = truth.samples(lo, hi)
+                i = np.clip(np.searchsorted(t_true, t_got), 0, max(len(t_true) - 1, 0))
+                hit = (t_true[i] == t_got) if len(t_true) else np.zeros(len(t_got), bool)
                 err = np.array([a[1] for a in got])[hit] - a_true[i[hit]]
                 still = np.array([a[2] for a in got], dtype=bool)[hit]
-                names = Counter(e["name"] for e in mine)
-                # Holes in the angle stream (angles are due every 1/angle_rate_hz of board time): the
-                # samples the link lost; and where the worst errors are, to tell the two apart.
+                # How far behind the board the product ran: from a sample's batch falling due on the
+                # board to its angle at this subscriber (host s; x speed = board s).
+                delay = np.array([a[3] for a in got]) - truth.due_at(t_got) if len(t_got) else np.zeros(0)
+                names = Counter(e["name"] for e in mine_ev)
                 step = np.diff(t_got) / 1e6 if len(t_got) > 1 else np.zeros(0)
-                holes = [(round(float(t_got[k]) / 1e6, 1), round(float(step[k]), 1))
+                holes = [(round(float(t_got[k] - t0) / 1e6, 1), round(float(step[k]), 1))
                          for k in np.flatnonzero(step > 1.0)]
                 t_hit = t_got[hit]
-                worst = (round(float(t_hit[np.argmax(np.abs(err))]) / 1e6, 1) if len(err) else None)
+                worst = round(float(t_hit[np.argmax(np.abs(err))] - t0) / 1e6, 1) if len(err) else None
                 over5 = float(np.mean(np.abs(err) > 5.0)) if len(err) else math.nan
-                verdicts = [e["_t"] for e in mine if e["name"] in ("latched", "ajar")]
-                no_verdict = [round(e["_t"] / 1e6, 1) for e in mine if e["name"] == "closed"
+                verdicts = [e["_t"] for e in mine_ev if e["name"] in ("latched", "ajar")]
+                no_verdict = [round((e["_t"] - t0) / 1e6, 1) for e in mine_ev if e["name"] == "closed"
                               and not any(0 <= v - e["_t"] <= 15e6 for v in verdicts)]
-                paired, extra = match_closings(impacts, [e["_t"] for e in mine if e["name"] == "closed"],
+                impacts = [t for t, _ in truth.closings if lo <= t < hi]
+                paired, extra = match_closings(impacts, [e["_t"] for e in mine_ev if e["name"] == "closed"],
                                                window_us=round(5e6))
                 link = state.get("link", {})
                 lost_now = int(link.get("lost") or 0)
+                counters = truth.counters(hi - 1)
+                host_now = time.monotonic()
+                cpu_now = {"worker": cpu_s(worker_pid), "board": cpu_s(board.pid)}
+                cpu_pct = {k: round(100 * (cpu_now[k] - cpu_before[k]) / (host_now - host_before), 1)
+                           for k in cpu_now}
                 row = hour_row(hour, err.tolist(), err[still].tolist(),
                                rss_mb(state["pid"]) if "pid" in state else math.nan, len(impacts), names)
-                row.update({"angles": len(got), "angles_unmatched": int((~hit).sum()),
-                            "closed_paired": paired, "closed_extra_t_us": extra,
+                row.update({"samples_board": len(t_true),
+                            "board_dropped": int(counters["dropped"] - counters_before["dropped"]),
+                            "board_unsent": int(counters["unsent"] - counters_before["unsent"]),
+                            "link_lost": lost_now - lost_before,
+                            "board_late_max_s": round(truth.late_max(lo, hi), 3),
+                            "angle_delay_p99_s": round(float(np.percentile(delay, 99)), 3) if got else None,
+                            "angle_delay_max_s": round(float(delay.max()), 3) if got else None,
+                            "cpu_worker_pct": cpu_pct["worker"], "cpu_board_pct": cpu_pct["board"],
+                            "worker_pids_to_date": len(pids),
+                            "angles": len(got), "angles_unmatched": int((~hit).sum()),
+                            "closed_paired": paired,
+                            "closed_extra_s": [round((t - t0) / 1e6, 1) for t in extra],
                             "closed_without_verdict_s": no_verdict, "angle_holes_s": holes,
                             "worst_err_at_s": worst, "err_over_5deg": round(over5, 4),
-                            "lag_max_board_s": round(lag, 1), "link_lost": lost_now - lost_before,
                             "link_drops_to_date": link.get("drops"),
                             "link_reconnects_to_date": link.get("reconnects")})
-                lost_before = lost_now
+                lost_before, counters_before, cpu_before, host_before = lost_now, counters, cpu_now, host_now
+                truth.trim(hi)
                 rows.append(row)
                 print_row(row)
-                print(f"       angles {len(got)} ({row['angles_unmatched']} matched no sample); closed "
+                # The link sees the board's drops as seq gaps; a worker that was down sees none of
+                # what the board dropped meanwhile: the larger of the two is what the product lost.
+                lost_total = max(row["link_lost"], row["board_dropped"] + row["board_unsent"])
+                row["samples_lost"] = lost_total
+                print(f"       samples: board streamed {row['samples_board']}, dropped on the board "
+                      f"{row['board_dropped']} (the host too slow for its backlog), unsent "
+                      f"{row['board_unsent']}, "
+                      f"lost on the link {row['link_lost']} (seq gaps)"
+                      f"{f'  ** {lost_total} SAMPLES LOST **' if lost_total else ', none lost'}\n"
+                      f"       behind: board {row['board_late_max_s']:.3f} s late at worst; angle delay "
+                      f"from the board p99 {row['angle_delay_p99_s']} / max {row['angle_delay_max_s']} s "
+                      f"(x{speed:g} = board s); CPU worker {cpu_pct['worker']} %, board {cpu_pct['board']} % "
+                      f"of a core; worker processes so far {len(pids)}\n"
+                      f"       angles {len(got)} ({row['angles_unmatched']} matched no sample); closed "
                       f"paired with a closing within 5 s: {paired}, unpaired at board s "
-                      f"{[round(t / 1e6, 1) for t in extra]}; board behind speed x host time by at most "
-                      f"{lag:.1f} s ({lag / speed:.2f} s of host time); link: {row['link_lost']} samples "
-                      f"lost this hour (seq gaps), since start drops {link.get('drops')}, reconnects "
-                      f"{link.get('reconnects')}\n"
+                      f"{row['closed_extra_s']}; "
+                      f"link drops {link.get('drops')}, reconnects {link.get('reconnects')}\n"
                       f"       holes > 1 s in the angles (board s, length s): {holes[:12]}"
                       f"{' ...' if len(holes) > 12 else ''}; worst |err| at board s {worst}, "
                       f"|err| > 5 deg in {100 * over5:.2f} % of angles; closed with no verdict within 15 s "
                       f"at board s {no_verdict}", flush=True)
-                hour_start = hour_end
+                if proc.poll() is not None or board.poll() is not None:
+                    print(f"live: stopped after hour {hour}: daemon exit {proc.poll()}, "
+                          f"board exit {board.poll()}")
+                    break
             time.sleep(2.0)
             journal: list[dict[str, Any]] = []
             for r in session.get(f"{keys.journal(site, 'soak')}?since={started - 60}", timeout=10.0):
                 if r.ok is not None:
                     journal = json.loads(r.ok.payload.to_bytes())["events"]
             lost = [e for e in journal if e["id"] not in events]
-            print(f"live: {hours:g} h at {odr:g} Hz, speed {speed:g}: {time.time() - started:.0f} s wall; "
-                  f"journal {len(journal)} events, subscriber {len(events)}, lost {len(lost)} (the journal "
-                  f"keeps event_history_s = 3600 s of host time)")
+            counts = ("samples_board", "board_dropped", "board_unsent", "link_lost", "samples_lost")
+            totals = {k: sum(r[k] for r in rows) for k in counts}
+            print(f"live: {hours:g} h at {odr:g} Hz, speed {speed:g}, board backlog {backlog_s:g} s: "
+                  f"{time.time() - started:.0f} s wall; samples streamed {totals['samples_board']}, "
+                  f"dropped on the board {totals['board_dropped']}, unsent {totals['board_unsent']}, "
+                  f"lost on the link {totals['link_lost']}: {totals['samples_lost']} samples lost; journal "
+                  f"{len(journal)} events, subscriber "
+                  f"{len(events)}, lost {len(lost)} (the journal keeps event_history_s = 3600 s of host "
+                  "time)")
             for s in subs:
                 s.undeclare()
         finally:
@@ -352,6 +520,9 @@ def live(hours: float, odr: float, seed: int, speed: float) -> list[dict[str, An
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
             log.close()
+            board.send_signal(signal.SIGTERM)
+            board.wait(10)
+            truth.close()
     return rows
 
 
@@ -362,13 +533,16 @@ def main() -> None:
     ap.add_argument("--odr", type=float, default=52.0)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--speed", type=float, default=40.0, help="live: simulated seconds per wall second")
+    ap.add_argument("--backlog-s", type=float, default=BACKLOG_S,
+                    help="live: wall seconds of output the board keeps for a host that is slow to read "
+                         f"(default {BACKLOG_S:g}: what the pty holds of a 52 Hz board at 1x)")
     ap.add_argument("--json", type=Path, help="also write the hourly rows here (bench/report.py reads it)")
     args = ap.parse_args()
     print(f"soak {args.path}: office-day seed {args.seed}, {args.hours:g} h at {args.odr:g} Hz")
     if args.path == "offline":
         rows = offline(args.hours, args.odr, args.seed)
     else:
-        rows = live(args.hours, args.odr, args.seed, args.speed)
+        rows = live(args.hours, args.odr, args.seed, args.speed, args.backlog_s)
     if len(rows) >= 2:
         print(f"memory: hour 1 {rows[0]['rss_mb']} MB -> hour {rows[-1]['hour']} {rows[-1]['rss_mb']} MB "
               f"({rows[-1]['rss_mb'] - rows[0]['rss_mb']:+.1f} MB); worst |err| "

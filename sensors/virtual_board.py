@@ -7,7 +7,10 @@ it paces the simulation on the monotonic clock (`speed` x real time), writes sam
 commands), and applies the faults requested from other threads (unplug, replug, stalls,
 corruption, garbage, wrong baud, clock jumps), so no descriptor is ever closed under a `select`.
 
-Like a USB CDC board, output nobody reads is discarded (and counted) rather than blocking the board.
+Like a USB CDC board, output nobody reads is discarded (and counted) rather than blocking the board:
+at once when the pty's buffer is full, or, with `backlog_s`, after it has waited that long in the
+board's own FIFO (an accelerated board needs one: the pty holds ~5 s of a 52 Hz board at 1x but only
+5/speed s of host time, so a host stalled for a blink would lose samples no real board would).
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ import termios
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -75,10 +79,12 @@ class BoardSimulation(Protocol):
 class BoardStats:
     """What the board did, for tests and fault suites (read after stop() or approximately live)."""
 
-    samples_sent: int = 0
+    samples_sent: int = 0  # sentences written for the host (those dropped below included)
     bytes_sent: int = 0
     bytes_discarded: int = 0  # written while nobody read the port, or while unplugged
     samples_unsent: int = 0  # simulated while unplugged, stalled or STREAM OFF
+    samples_dropped: int = 0  # sentences the host was too slow for (pty full, or backlog_s waited)
+    late_max_s: float = 0.0  # wall seconds the board thread ran behind its own schedule, worst
     commands: int = 0
     bad_commands: int = 0
     corrupted_bytes: int = 0
@@ -101,11 +107,16 @@ class VirtualBoard:
         tick_s: float = 0.01,
         sim_step_s: float = 0.02,
         on_wire: Callable[[bytes], None] | None = None,
+        backlog_s: float = 0.0,
+        wait_for_host: bool = False,
+        on_batch: Callable[[float, Sequence[SampleSpan]], None] | None = None,
     ) -> None:
         if not speed > 0:
             raise ValueError(f"virtual board: speed must be positive, not {speed!r}")
         if not sim_step_s > 0:
             raise ValueError(f"virtual board: sim_step_s must be positive, not {sim_step_s!r}")
+        if not backlog_s >= 0:
+            raise ValueError(f"virtual board: backlog_s must be >= 0, not {backlog_s!r}")
         _termios_speed(baud)  # refuse a baud no tty can be set to, before any pty exists
         self.simulation = simulation
         self.link_path = os.fspath(link_path) if link_path is not None else None
@@ -119,6 +130,14 @@ class VirtualBoard:
         self.sim_step_s = sim_step_s
         self.stats = BoardStats()
         self.on_wire = on_wire  # sees every byte that went into the pty (tests: "exactly as received")
+        # Sees every batch of simulation steps (the monotonic time the batch was due, its spans, in
+        # order) after their sentences were written or dropped: the truth of what was streamed.
+        self.on_batch = on_batch
+        self.backlog_s = float(backlog_s)
+        self._fifo: deque[tuple[float, bytes]] = deque()  # (monotonic time queued, bytes not yet in the pty)
+        # Boot (board time 0, `$HELLO`) only when the host first writes, as a board powered by the
+        # host's USB port starts with it: nothing is streamed into a pty nobody has opened yet.
+        self._awaiting_host = bool(wait_for_host)
         # What RESET restores: the configuration the board booted with.
         self._boot_fs = (hello.acc_fs_g, hello.gyro_fs_dps)
         self._boot_odr = float(hello.odr_hz)
@@ -162,6 +181,12 @@ class VirtualBoard:
     def port_path(self) -> str:
         """What a host should open: the stable link path if one was asked for, else the pty."""
         return self.link_path if self.link_path is not None else self.slave_path
+
+    @property
+    def started_at(self) -> float:
+        """The monotonic time board time 0 is paced from (step k is due at started_at + k x
+        sim_step_s / speed): `start()`, or with `wait_for_host` the host's first bytes."""
+        return self._wall0
 
     @property
     def plugged(self) -> bool:
@@ -322,6 +347,8 @@ class VirtualBoard:
             if fd is not None:
                 with contextlib.suppress(OSError):
                     os.close(fd)
+        self.stats.bytes_discarded += sum(len(b) for _, b in self._fifo)  # the cable took them
+        self._fifo.clear()
         if self._master is not None:
             log.info("virtual board %s: unplugged", self.board_id)
         self._master = self._slave = None
@@ -329,11 +356,13 @@ class VirtualBoard:
     # -- the board thread ----------------------------------------------------------------------------
 
     def _run(self) -> None:
-        self._send_hello()  # firmware says hello at boot
+        if not self._awaiting_host:
+            self._send_hello()  # firmware says hello at boot
         try:
             while not self._stop.is_set():
                 self._apply_actions()
-                self._stream_due()
+                if not self._awaiting_host:
+                    self._stream_due()
                 self._wait_and_listen(self.tick_s)
         except Exception:  # a broken simulation must not leave a half-alive board behind
             log.exception("virtual board %s: stopped by an error", self.board_id)
@@ -372,12 +401,15 @@ class VirtualBoard:
 
     def _stream_due(self) -> None:
         now = time.monotonic()
+        self._flush()
         due = int((now - self._wall0) * self.speed / self.sim_step_s)
         if due <= self._steps_done:
             return
-        samples: list[Sample] = []
-        for _ in range(due - self._steps_done):
-            samples += self.simulation.run(self.sim_step_s).samples
+        # When the oldest step of this batch fell due: how far this thread ran behind its schedule.
+        late = now - (self._wall0 + (self._steps_done + 1) * self.sim_step_s / self.speed)
+        self.stats.late_max_s = max(self.stats.late_max_s, late)
+        spans = [self.simulation.run(self.sim_step_s) for _ in range(due - self._steps_done)]
+        samples = [s for span in spans for s in span.samples]
         self._steps_done = due
         stalled = self._stall_until is not None and now < self._stall_until
         if self._stall_until is not None and not stalled:
@@ -399,8 +431,11 @@ class VirtualBoard:
             if stalled:
                 self.stats.samples_unsent += 1
                 continue
-            self._write(self._encode(s))
+            if not self._write(self._encode(s)):
+                self.stats.samples_dropped += 1
             self.stats.samples_sent += 1
+        if self.on_batch is not None:
+            self.on_batch(now, spans)
 
     def _board_view(self, raw: Sample) -> Sample:
         """The sample as this board reports it: its clock since the last reset plus any injected jump.
@@ -436,12 +471,38 @@ class VirtualBoard:
 
     # -- writing -------------------------------------------------------------------------------------
 
-    def _write(self, data: bytes, *, mutable: bool = True) -> None:
+    def _write(self, data: bytes, *, mutable: bool = True) -> bool:
+        """Write `data` whole, or queue it (with `backlog_s`); False when it was discarded, in part
+        or whole (a sentence cut short is lost as surely as a dropped one)."""
         if self._master is None:
             self.stats.bytes_discarded += len(data)
-            return
+            return False
         if mutable:
             data = self._mangle(data)
+        if self.backlog_s > 0:
+            now = time.monotonic()
+            if self._fifo and now - self._fifo[0][0] > self.backlog_s:
+                self.stats.bytes_discarded += len(data)  # full: the host left it waiting too long
+                return False
+            self._fifo.append((now, data))
+            self._flush()
+            return True
+        return self._put(data) == len(data)
+
+    def _flush(self) -> None:
+        """Move the backlog into the pty as far as the host has made room (whole or cut, in order)."""
+        while self._fifo and self._master is not None:
+            queued, data = self._fifo[0]
+            n = self._put(data, count_rest=False)
+            if n < len(data):
+                self._fifo[0] = (queued, data[n:])
+                return
+            self._fifo.popleft()
+
+    def _put(self, data: bytes, *, count_rest: bool = True) -> int:
+        """os.write into the pty master; the bytes it took (the rest is counted as discarded unless
+        the caller keeps it)."""
+        assert self._master is not None
         try:
             n = os.write(self._master, data)
         except BlockingIOError:
@@ -451,9 +512,11 @@ class VirtualBoard:
                 raise
             n = 0
         self.stats.bytes_sent += n
-        self.stats.bytes_discarded += len(data) - n
+        if count_rest:
+            self.stats.bytes_discarded += len(data) - n
         if n and self.on_wire is not None:
             self.on_wire(data[:n])
+        return n
 
     def _mangle(self, data: bytes) -> bytes:
         self._check_host_baud()
@@ -487,6 +550,10 @@ class VirtualBoard:
     # -- host commands ---------------------------------------------------------------------------------
 
     def _host_bytes(self, data: bytes) -> None:
+        if self._awaiting_host:
+            self._awaiting_host = False
+            self._wall0 = time.monotonic()  # boot now: board time 0
+            self._send_hello()
         self._host_buf.extend(data)
         while True:
             end = self._host_buf.find(b"\n")

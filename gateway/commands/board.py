@@ -3,15 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
 import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
+from typing import IO
+
+import numpy as np
 
 from sensors.protocol.commands import ODR_HZ
-from sensors.sim import Simulation, scenarios
+from sensors.sim import SimChunk, Simulation, scenarios
 from sensors.virtual_board import VirtualBoard
+
+TRUTH_SCHEMA = "doorwatch.board-truth/1"
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +41,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also offer the port at this stable path (a symlink, like /dev/serial/by-id/...)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="x real time (default 1)")
     p.add_argument("--board-id", default=None, help="board id in HELLO (default: SIM<seed>)")
+    p.add_argument("--backlog-s", type=float, default=0.0, metavar="S",
+                   help="keep output the host has not read for up to S wall seconds before dropping "
+                        "it (default 0: only what the pty buffers, like a CDC board)")
+    p.add_argument("--wait-for-host", action="store_true",
+                   help="boot (board time 0, $HELLO) when the host first writes to the port, not at once")
+    p.add_argument("--truth", type=Path, metavar="PATH",
+                   help="write the simulator's truth of every streamed sample here, as JSON lines")
     p.set_defaults(func=run)
 
 
@@ -54,12 +70,25 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print(f"board: --seed must be >= 0, not {args.seed}", file=sys.stderr)
         return 2
+    if not args.backlog_s >= 0:
+        print(f"board: --backlog-s must be >= 0, not {args.backlog_s:g}", file=sys.stderr)
+        return 2
     simulation = Simulation(library[args.scenario], seed=args.seed, odr_hz=args.odr)
+    truth: TruthWriter | None = None
+    if args.truth is not None:
+        try:
+            truth = TruthWriter(args.truth.open("w", encoding="utf-8"), simulation.header())
+        except OSError as exc:
+            print(f"board: cannot write the truth file {args.truth}: {exc}", file=sys.stderr)
+            return 1
     board = VirtualBoard(
         simulation,
         link_path=args.link,
         speed=args.speed,
         board_id=args.board_id,
+        backlog_s=args.backlog_s,
+        wait_for_host=args.wait_for_host,
+        on_batch=None if truth is None else lambda due, spans: truth.batch(board, due, spans),
     )
     stop = threading.Event()
 
@@ -82,4 +111,56 @@ def run(args: argparse.Namespace) -> int:
         stop.wait()
     finally:
         board.stop()
+        if truth is not None:
+            truth.close()
     return 0
+
+
+class TruthWriter:
+    """The `--truth` file (docs/cli.md, "board"): a header line, then one line per batch of
+    simulation steps the board thread streamed, written by that thread after the batch's sentences
+    went out. Flushed per line, so a reader tailing the file is never more than a batch behind."""
+
+    def __init__(self, out: IO[str], sim_header: dict[str, object]) -> None:
+        self.out = out
+        self.sim_header = sim_header
+        self.failed: OSError | None = None
+        self._headed = False
+        self._steps = 0  # simulation steps streamed so far
+
+    def batch(self, board: VirtualBoard, due: float, spans: Sequence[SimChunk]) -> None:
+        if not self._headed:  # here, on the board's thread: no batch can come before it
+            self._headed = True
+            self._line({"schema": TRUTH_SCHEMA, "sim": self.sim_header, "speed": board.speed,
+                        "sim_step_s": board.sim_step_s, "backlog_s": board.backlog_s,
+                        "pty": board.slave_path if board.plugged else None,
+                        "wall0": round(board.started_at, 6),
+                        "clock": "CLOCK_MONOTONIC", "unix_time": round(time.time(), 3)})
+        # Step k is due at started_at + k x sim_step_s / speed: how late the batch's oldest step is.
+        late = due - (board.started_at + (self._steps + 1) * board.sim_step_s / board.speed)
+        self._steps += len(spans)
+        st = board.stats
+        self._line({
+            "wall": round(due, 6), "late_s": round(late, 4), "steps": self._steps,
+            "t_us": [int(t) for span in spans for t in span.t_us],
+            "angle_deg": np.round(np.concatenate([span.angle_deg for span in spans]), 4).tolist(),
+            "closings": [{"t_impact_us": c["t_impact_us"], "outcome": c["outcome"]}
+                         for span in spans for c in span.events.get("closings", [])],
+            "sent": st.samples_sent, "dropped": st.samples_dropped, "unsent": st.samples_unsent,
+        })
+
+    def _line(self, record: dict[str, object]) -> None:
+        if self.failed is not None:
+            return
+        try:
+            self.out.write(json.dumps(record, separators=(",", ":")) + "\n")
+            self.out.flush()
+        except OSError as exc:  # a full disk stops the truth, not the board
+            self.failed = exc
+            log.error("board: truth file no longer written: %s", exc)
+
+    def close(self) -> None:
+        try:
+            self.out.close()
+        except OSError as exc:
+            log.error("board: truth file not closed cleanly: %s", exc)
