@@ -4,8 +4,12 @@ and state; a board pulled from one door, or a door that fails outright, leaves t
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -13,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 
 from gateway import keys
 from gateway.config import DoorSpec, SiteConfig, ZenohSettings
@@ -105,7 +110,7 @@ def test_each_door_of_a_group_is_its_own_and_a_lost_board_stops_only_its_door(ne
         assert seqs == sorted(seqs) and {e["door"] for e in journal["events"]} == {d}
     group.close()
     assert group.result == [0]
-    assert max(b - a for a, b in zip(group.beats, group.beats[1:], strict=False)) < 0.5
+    assert max(b - a for a, b in itertools.pairwise(group.beats)) < 0.5
     for d in ("d1", "d2", "d3"):  # each door persisted its own state on the way out
         assert (net["site"].state_dir / d / "state.json").exists()
 
@@ -199,3 +204,52 @@ def test_a_link_refuses_inline_reads_with_a_shared_reader() -> None:
             SerialLink("loop://", reader=reader, inline=True)
     finally:
         reader.close()
+
+
+def test_daemon_runs_groups_and_restarts_a_killed_group_with_its_doors(tmp_path: Path) -> None:
+    """`python -m gateway run` with doors_per_worker = 2 and three sim doors: two processes; kill -9
+    of one brings both its doors back (calibration reused), the other group's door never stops."""
+    from tests.test_daemon_e2e import door_toml, stop_process
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = tmp_path / "building.toml"
+    config.write_text(f'site = "{SITE}"\nstate_dir = "{tmp_path / "state"}"\ndoors_per_worker = 2\n'
+                      f'[zenoh]\nlisten = ["{endpoint}"]\n'
+                      + "".join(door_toml(d, n, f"sim:office-day?seed={n + 30}") for n, d in
+                                enumerate(("a", "b", "c"), start=1)))
+    log = tmp_path / "daemon.log"
+    with log.open("wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(config)],
+                                stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path)
+    listen = None
+    try:
+        deadline = time.monotonic() + 20.0
+        while listen is None:
+            try:
+                listen = Listener(endpoint)
+            except zenoh.ZError:
+                assert time.monotonic() < deadline and proc.poll() is None, log.read_text()[-3000:]
+                time.sleep(0.2)
+        for d in ("a", "b", "c"):
+            listen.event("calibration_done", d, timeout=40.0)
+        pid = {d: listen.query(keys.state(SITE, d))[0]["pid"] for d in ("a", "b", "c")}
+        assert pid["a"] == pid["b"] != pid["c"]
+        killed = time.time()
+        os.kill(pid["a"], signal.SIGKILL)
+        for d in ("a", "b"):
+            listen.wait(lambda d=d: any(s["door"] == d and s["pid"] not in (pid["a"], None)
+                                        and s["time"] > killed for s in listen.states),
+                        f"{d} back in a new process", timeout=15.0)
+            listen.wait(lambda d=d: any(a["door"] == d and a["time"] > killed + 0.5 for a in listen.angles),
+                        f"{d}'s angles after the restart", timeout=15.0)
+        with listen.cond:
+            c_times = [a["time"] for a in listen.angles if a["door"] == "c" and a["time"] > killed - 1.0]
+        assert max(b - a for a, b in itertools.pairwise(c_times)) < 1.0  # c never stopped
+        assert listen.query(keys.state(SITE, "c"))[0]["pid"] == pid["c"]
+        assert not [e for e in listen.events if e["door"] in ("a", "b") and e["time"] > killed
+                    and e["name"].startswith("calibration")]  # stored calibrations reused
+    finally:
+        if listen is not None:
+            listen.close()
+        code = stop_process(proc)
+    assert code == 0, log.read_text()[-3000:]
