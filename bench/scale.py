@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import argparse
 import array
+import contextlib
 import dataclasses
+import itertools
 import json
 import math
 import multiprocessing
@@ -57,7 +59,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 SITE = "scale"
 TICKS = os.sysconf("SC_CLK_TCK")
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
-DOORS_PER_BOARD_PROCESS = 8  # a process of 32 boards at 104 Hz needs more than its one GIL (~135 % of a core)
+DOORS_PER_BOARD_PROCESS = 16  # prerecorded boards: a process writes 16 boards' lines in ~3 % of a core
 
 
 # -- /proc --------------------------------------------------------------------------------------------
@@ -121,67 +123,175 @@ def percentile(values: Sequence[float], q: float) -> float:
 
 # -- board processes ----------------------------------------------------------------------------------
 
-def boards_main(conn: Connection, paths: list[str], seeds: list[int], odr: float) -> None:
-    """A board process: one VirtualBoard per path, each noting when it wrote which sample.
-
-    Commands on `conn`: "mark" -> [(samples_sent, lines_written)] per board; "stop" -> the write
-    logs [(t_us array, write time array)] per board, then exit."""
-    from sensors.sim import Simulation, scenarios
+def settled_office_day() -> Any:
+    """office-day after a long first rest: every door calibrates at its closed start (the bench
+    measures the steady state, not the first-closing referencing of a door whose start-up rest was
+    cut short)."""
+    from sensors.sim import scenarios
     from sensors.sim.script import Rest
-    from sensors.virtual_board import VirtualBoard
 
     office = scenarios()["office-day"]
 
     def settled_first(ctx: Any) -> Any:
-        # A long first rest: every door calibrates at its closed start (the bench measures the steady
-        # state, not the first-closing referencing of a door whose start-up rest was cut short).
         yield Rest(15.0)
         yield from office.script(ctx)
 
-    scenario = dataclasses.replace(office, script=settled_first)
-    logs: list[tuple[array.array, array.array]] = []
-    boards = []
-    for i, (path, seed) in enumerate(zip(paths, seeds, strict=True)):
-        t_us, when = array.array("q"), array.array("d")
-        logs.append((t_us, when))
+    return dataclasses.replace(office, script=settled_first)
 
-        def on_wire(data: bytes, t_us: array.array = t_us, when: array.array = when) -> None:
-            # Each sample is one write; a partial write (pty full) is a sample lost on the wire.
-            if data.startswith(b"$IMU,") and data.endswith(b"\n"):
-                t_us.append(int(data.split(b",", 3)[2]))
-                when.append(time.time())
 
-        sim = Simulation(scenario, seed=seed, odr_hz=odr)
-        # One sample per write at 104 Hz (10 ms steps), like a real board's UART, not bursts.
-        board = VirtualBoard(sim, link_path=path, board_id=f"SCALE{seed:05d}", on_wire=on_wire,
-                             tick_s=0.01, sim_step_s=0.01)
-        boards.append(board.start())
-        # Silent until "go": a worker that joins a stream already running is, rightly, not trusted to
-        # be at the closed frame (gateway/pipeline.py: referenced by its first closing), so every
-        # board boots (seq and t_us from 0) once its worker has the port open, like a board powered
-        # up with its gateway.
-        board.stall(1e9, mid_line=False)
-        del i
+@dataclass
+class PrerecordedBoard:
+    """One board's whole stream, simulated and encoded before the run: a pty and the `$IMU` lines,
+    each written when the board's clock says it is due. A live simulation per door cost ~4 % of a
+    core at 104 Hz (64 doors: more than this machine has); writing lines costs a fraction of that."""
+
+    path: str
+    hello: bytes
+    blob: bytes  # every sample line, back to back
+    ends: array.array  # ends[k]: the end of line k in blob
+    t_us: array.array  # line k's board clock
+    master: int = -1
+    slave: int = -1
+    next: int = 0  # the next line to write
+    host: bytearray = field(default_factory=bytearray)
+    sent_t: array.array = field(default_factory=lambda: array.array("q"))  # t_us written whole ...
+    sent_at: array.array = field(default_factory=lambda: array.array("d"))  # ... and when (time.time())
+    due: int = 0  # lines that fell due (written or not)
+    late_s: array.array = field(default_factory=lambda: array.array("d"))  # how late each write was
+
+    @classmethod
+    def simulate(cls, path: str, seed: int, odr: float, seconds: float) -> PrerecordedBoard:
+        from sensors.protocol.ascii import encode_hello, encode_sample
+        from sensors.sim import Simulation
+
+        sim = Simulation(settled_office_day(), seed=seed, odr_hz=odr)
+        hello = encode_hello(sim.hello._replace(board_id=f"SCALE{seed:05d}"))
+        # one run(): vectorized, ~0.1 % of a core per board-second (20 ms steps cost 5x that)
+        raw = sim.run(seconds).samples
+        # as after a reset (the old bench's boot): seq and t_us from 0, so the worker sees a power-up
+        seq0, t0 = raw[0].seq, raw[0].t_us
+        samples = [x._replace(seq=(x.seq - seq0) & 0xFFFF, t_us=x.t_us - t0) for x in raw]
+        lines = [encode_sample(x) for x in samples]
+        ends = array.array("q", itertools.accumulate(len(x) for x in lines))
+        return cls(path, hello, b"".join(lines), ends, array.array("q", (x.t_us for x in samples)))
+
+    def plug(self) -> None:
+        import termios
+        import tty
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave, termios.TCSANOW)  # no echo, no CR/LF translation before pyserial sets it up
+        os.set_blocking(self.master, False)
+        tmp = f"{self.path}.tmp"
+        os.symlink(os.ttyname(self.slave), tmp)
+        os.replace(tmp, self.path)
+
+    def listen(self) -> None:
+        """Host commands: `$CMD,HELLO` is answered (the link asks on every connect); others are not
+        needed by the bench and are ignored."""
+        try:
+            data = os.read(self.master, 4096)
+        except (BlockingIOError, OSError):
+            return
+        self.host.extend(data)
+        while (end := self.host.find(b"\n")) >= 0:
+            line, self.host[:] = bytes(self.host[:end]), self.host[end + 1:]
+            if b"HELLO" in line and self.next:  # before the boot the board is silent
+                self._write(self.hello)
+
+    def boot(self) -> None:
+        self._write(self.hello)
+
+    def stream(self, wall0: float, now: float, wall: float) -> None:
+        """Write every line due by `now` (monotonic; line k is due at wall0 + its t_us)."""
+        k0 = self.next
+        t_us, n = self.t_us, len(self.t_us)
+        k1 = k0
+        limit = (now - wall0) * 1e6
+        while k1 < n and t_us[k1] <= limit:
+            k1 += 1
+        if k1 == k0:
+            return
+        self.next, self.due = k1, self.due + (k1 - k0)
+        start = self.ends[k0 - 1] if k0 else 0
+        # line by line, like a UART: a full pty refuses some lines whole, never a piece of one
+        for k in range(k0, k1):
+            end = self.ends[k]
+            if self._write(self.blob[start:end]):
+                self.sent_t.append(t_us[k])
+                self.sent_at.append(wall)
+                self.late_s.append(now - wall0 - t_us[k] / 1e6)
+            start = end
+
+    def _write(self, data: bytes) -> bool:
+        try:
+            return os.write(self.master, data) == len(data)
+        except (BlockingIOError, OSError):
+            return False
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def boards_main(conn: Connection, paths: list[str], seeds: list[int], odr: float, stream_s: float) -> None:
+    """A board process: prerecorded boards on ptys, one thread writing every board's due lines once
+    per sample period, and noting when it wrote which sample.
+
+    Commands on `conn`: "go" -> every board boots (`$HELLO`, seq and t_us from 0); "mark" ->
+    [(samples due, lines written)] per board; "stop" -> the write logs [(t_us array, write time
+    array)] per board and the lateness of the writes, then exit."""
+    boards = [PrerecordedBoard.simulate(p, s, odr, stream_s) for p, s in zip(paths, seeds, strict=True)]
+    for b in boards:
+        b.plug()
+    # Silent until "go": a worker that joins a stream already running is, rightly, not trusted to be
+    # at the closed frame (gateway/pipeline.py: referenced by its first closing), so every board
+    # boots once its worker has the port open, like a board powered up with its gateway.
     conn.send("ready")
+    lock = threading.Lock()
+    stop = threading.Event()
+    wall0: list[float] = []
+
+    def writer() -> None:
+        period = 1.0 / odr
+        tick = wall0[0]
+        while not stop.is_set():
+            tick += period
+            delay = tick - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            now, wall = time.monotonic(), time.time()
+            with lock:
+                for b in boards:
+                    b.listen()
+                    b.stream(wall0[0], now, wall)
+
+    thread = threading.Thread(target=writer, daemon=True)
     while True:
         msg = conn.recv()
         if msg == "go":
+            for b in boards:  # what the hosts asked before the boot went unanswered
+                b.listen()
+                b.host.clear()
+            wall0.append(time.monotonic())
             for b in boards:
-                for attempt in range(3):  # a saturated machine can leave a board thread > 5 s behind
-                    try:
-                        b.reset()
-                        b.stall(0.0, mid_line=False)
-                        break
-                    except TimeoutError:
-                        if attempt == 2:
-                            raise
+                b.boot()
+            thread.start()
             conn.send("going")
         elif msg == "mark":
-            conn.send([(b.stats.samples_sent, len(log[0])) for b, log in zip(boards, logs, strict=True)])
+            with lock:
+                conn.send([(b.due, len(b.sent_t)) for b in boards])
         elif msg == "stop":
+            stop.set()
+            if thread.is_alive():
+                thread.join(5)
+            late = sorted(x for b in boards for x in b.late_s)
+            conn.send(([(b.sent_t.tobytes(), b.sent_at.tobytes()) for b in boards],
+                       (percentile(late, 99), late[-1] if late else math.nan,
+                        sum(b.next >= len(b.t_us) for b in boards))))
             for b in boards:
-                b.stop()
-            conn.send([(t.tobytes(), w.tobytes()) for t, w in logs])
+                b.close()
             return
 
 
@@ -190,22 +300,25 @@ class BoardFleet:
     paths: list[str]
     procs: list[Any] = field(default_factory=list)
     conns: list[Connection] = field(default_factory=list)
+    late_p99_s: float = math.nan  # how late the boards' writes were against their clocks
+    late_max_s: float = math.nan
+    ran_out: int = 0  # boards whose prerecorded stream ended before the stop
 
     @classmethod
-    def start(cls, tmp: Path, doors: int, odr: float) -> BoardFleet:
+    def start(cls, tmp: Path, doors: int, odr: float, stream_s: float) -> BoardFleet:
         ctx = multiprocessing.get_context("spawn")
         fleet = cls([str(tmp / f"board-{i}") for i in range(doors)])
         for lo in range(0, doors, DOORS_PER_BOARD_PROCESS):
             hi = min(doors, lo + DOORS_PER_BOARD_PROCESS)
             parent, child = ctx.Pipe()
             seeds = list(range(lo + 1, hi + 1))
-            p = ctx.Process(target=boards_main, args=(child, fleet.paths[lo:hi], seeds, odr),
+            p = ctx.Process(target=boards_main, args=(child, fleet.paths[lo:hi], seeds, odr, stream_s),
                             name=f"boards-{lo}", daemon=True)
             p.start()
             fleet.procs.append(p)
             fleet.conns.append(parent)
         for c in fleet.conns:
-            if not c.poll(60) or c.recv() != "ready":
+            if not c.poll(120) or c.recv() != "ready":
                 raise RuntimeError("board process did not start")
         return fleet
 
@@ -230,12 +343,15 @@ class BoardFleet:
             except (BrokenPipeError, OSError) as exc:
                 dead = dead or exc
         out: list[dict[int, float]] = []
+        late: list[tuple[float, float]] = []
         for c in self.conns:
             try:
-                logs = c.recv()
-            except (EOFError, OSError) as exc:
+                logs, (p99, worst, ran_out) = c.recv()
+            except (EOFError, OSError, TypeError, ValueError) as exc:
                 dead = dead or exc
                 continue
+            late.append((p99, worst))
+            self.ran_out += ran_out
             try:
                 for t_raw, w_raw in logs:
                     t, w = array.array("q"), array.array("d")
@@ -248,6 +364,9 @@ class BoardFleet:
             p.join(10)
             if p.is_alive():
                 p.kill()
+        if late:
+            self.late_p99_s = max(x[0] for x in late)
+            self.late_max_s = max(x[1] for x in late)
         if dead is not None:
             raise EOFError(f"a board process died: {dead!r}")
         return out
@@ -261,8 +380,9 @@ class BoardFleet:
 SSE_TOKEN = "scale-bench-viewer-token"
 
 
-def write_config(tmp: Path, endpoint: str, ports: list[str], odr: float, web_port: int | None = None) -> Path:
-    text = f'site = "{SITE}"\nstate_dir = "{tmp}/state"\n'
+def write_config(tmp: Path, endpoint: str, ports: list[str], odr: float, web_port: int | None = None,
+                 doors_per_worker: int = 1) -> Path:
+    text = f'site = "{SITE}"\nstate_dir = "{tmp}/state"\ndoors_per_worker = {doors_per_worker}\n'
     if web_port is not None:  # the aggregator (`python -m web`), a process of its own
         text += (f'[web]\nlisten = "127.0.0.1:{web_port}"\ndatabase = "{tmp}/web.sqlite3"\n'
                  f'[[web.token]]\nname = "bench"\nrole = "viewer"\ntoken = "{SSE_TOKEN}"\n')
@@ -297,11 +417,12 @@ class Cell:
     doors: int
     odr: float
     seconds: float
-    worker_cpu: dict[str, float]
+    doors_per_worker: int
+    worker_cpu: dict[int, float]  # by worker process (a group's serves several doors)
     supervisor_cpu: float
     boards_cpu: float
-    pss_kb: dict[str, int]
-    rss_kb: dict[str, int]
+    pss_kb: dict[int, int]
+    rss_kb: dict[int, int]
     forkserver_pss_kb: int
     supervisor_pss_kb: int
     angle_lat_ms: list[float]
@@ -315,6 +436,9 @@ class Cell:
     link_lost: int | None
     threads: dict[str, float]
     load: tuple[float, float]
+    boards_late_p99_ms: float
+    boards_late_max_ms: float
+    boards_ran_out: int
 
     def row(self) -> dict[str, Any]:
         period_ms = 1000.0 / self.odr
@@ -329,7 +453,9 @@ class Cell:
 
         return {
             "doors": self.doors, "odr_hz": self.odr, "window_s": round(self.seconds, 1),
+            "doors_per_worker": self.doors_per_worker, "worker_processes": len(cpu),
             "workers_cpu_pct_of_core": round(100 * total, 1),
+            "cpu_per_door_pct": round(100 * total / max(1, self.doors), 2),
             "cpu_per_worker_pct": round(100 * total / max(1, len(cpu)), 2),
             "cpu_per_worker_max_pct": round(100 * max(cpu, default=0), 2),
             "supervisor_router_cpu_pct": round(100 * self.supervisor_cpu, 1),
@@ -349,6 +475,9 @@ class Cell:
             "worker_threads_cpu_pct": {k: round(100 * v, 1) for k, v in sorted(
                 self.threads.items(), key=lambda kv: -kv[1])},
             "loadavg_before_after": self.load,
+            "boards_write_late_p99_ms": round(self.boards_late_p99_ms, 1),
+            "boards_write_late_max_ms": round(self.boards_late_max_ms, 1),
+            "boards_stream_ended": self.boards_ran_out,
         }
 
 
@@ -373,7 +502,7 @@ def sse_client(url: str, got: Received, stop: threading.Event) -> None:
 
 
 def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = None,
-             sse: bool = False) -> Cell:
+             sse: bool = False, doors_per_worker: int = 1) -> Cell:
     import zenoh
 
     from gateway import bus, keys
@@ -381,10 +510,11 @@ def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = N
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="scale-") as tmp_s:
         tmp = Path(tmp_s)
-        fleet = BoardFleet.start(tmp, doors, odr)
+        # long enough for the boot, the calibrations (at most 60 + 0.5 s a door) and the window
+        fleet = BoardFleet.start(tmp, doors, odr, stream_s=seconds + 100 + 0.5 * doors)
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         web_port = free_port() if sse else None
-        cfg = write_config(tmp, endpoint, fleet.paths, odr, web_port)
+        cfg = write_config(tmp, endpoint, fleet.paths, odr, web_port, doors_per_worker)
         env = dict(os.environ)
         if profile is not None:
             env["DOORWATCH_PROFILE_DIR"] = str(profile)
@@ -429,7 +559,8 @@ def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = N
             try:
                 wait_connected(session, doors, deadline=time.monotonic() + 60 + 0.5 * doors)
                 fleet.go()
-                pids = wait_calibrated(session, doors, deadline=time.monotonic() + 60 + 0.5 * doors)
+                door_pids = wait_calibrated(session, doors, deadline=time.monotonic() + 60 + 0.5 * doors)
+                pids = sorted(set(door_pids.values()))  # worker processes
                 got.wait_angles(doors, deadline=time.monotonic() + 30)
             except RuntimeError as exc:
                 tail = (tmp / "daemon.log").read_text()[-4000:]
@@ -437,26 +568,26 @@ def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = N
             time.sleep(1.0)  # calibration's own burst of publications settles
             t0 = time.time()
             marks0 = fleet.mark()
-            c0 = {d: cpu_s(p) for d, p in pids.items()}
-            th0 = {d: thread_cpu(p) for d, p in pids.items()}
+            c0 = {p: cpu_s(p) for p in pids}
+            th0 = {p: thread_cpu(p) for p in pids}
             s0, b0, m0 = cpu_s(proc.pid), fleet.cpu_s(), time.monotonic()
             a0 = cpu_s(agg.pid) if agg is not None else 0.0
             time.sleep(seconds)
             elapsed = time.monotonic() - m0
-            c1 = {d: cpu_s(p) for d, p in pids.items()}
-            th1 = {d: thread_cpu(p) for d, p in pids.items()}
+            c1 = {p: cpu_s(p) for p in pids}
+            th1 = {p: thread_cpu(p) for p in pids}
             s1, b1 = cpu_s(proc.pid), fleet.cpu_s()
             a1 = cpu_s(agg.pid) if agg is not None else 0.0
             marks1 = fleet.mark()
             t1 = time.time()
-            mem = {d: memory_kb(p) for d, p in pids.items()}
-            forkservers = [c for c in children(proc.pid) if c not in pids.values()]
+            mem = {p: memory_kb(p) for p in pids}
+            forkservers = [c for c in children(proc.pid) if c not in pids]
             fs_pss = sum(memory_kb(c).get("Pss", 0) for c in forkservers)
             sup_pss = memory_kb(proc.pid).get("Pss", 0)
-            states = {d: query_one(session, keys.state(SITE, d)) for d in pids}
+            states = {d: query_one(session, keys.state(SITE, d)) for d in door_pids}
             time.sleep(1.0)  # events decided at the end of the window reach the subscriber
             journal_ids: set[str] = set()
-            for d in pids:
+            for d in door_pids:
                 j = query_one(session, keys.journal(SITE, d) + f"?since={t0}")
                 journal_ids |= {e["id"] for e in (j or {}).get("events", []) if e["time"] <= t1}
             for s in subs:
@@ -480,9 +611,9 @@ def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = N
             log.close()
             writes = fleet.stop()
     threads: dict[str, float] = {}
-    for d in pids:
-        for k, v in th1[d].items():
-            threads[k] = threads.get(k, 0.0) + (v - th0[d].get(k, 0.0)) / elapsed / len(pids)
+    for p in pids:
+        for k, v in th1[p].items():
+            threads[k] = threads.get(k, 0.0) + (v - th0[p].get(k, 0.0)) / elapsed / len(pids)
     angle_lat, angle_pub, event_lat = [], [], []
     for door, t_us, pub, recv in got.angles:
         if not t0 <= recv <= t1:
@@ -510,8 +641,8 @@ def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = N
     link_lost = sum(v for v in lost_values if isinstance(v, int)) if any(
         isinstance(v, int) for v in lost_values) else None
     return Cell(
-        doors=doors, odr=odr, seconds=elapsed,
-        worker_cpu={d: (c1[d] - c0[d]) / elapsed for d in pids},
+        doors=doors, odr=odr, seconds=elapsed, doors_per_worker=doors_per_worker,
+        worker_cpu={p: (c1[p] - c0[p]) / elapsed for p in pids},
         supervisor_cpu=(s1 - s0) / elapsed, boards_cpu=(b1 - b0) / elapsed,
         pss_kb={d: m.get("Pss", 0) for d, m in mem.items()},
         rss_kb={d: m.get("Rss", 0) for d, m in mem.items()},
@@ -521,6 +652,8 @@ def run_cell(doors: int, odr: float, seconds: float, *, profile: Path | None = N
         events_journal=len(journal_ids), events_missed=len(journal_ids - set(got.events)),
         lines_discarded=discarded, link_lost=link_lost, threads=threads,
         load=(round(load0, 2), round(os.getloadavg()[0], 2)),
+        boards_late_p99_ms=1000 * fleet.late_p99_s, boards_late_max_ms=1000 * fleet.late_max_s,
+        boards_ran_out=fleet.ran_out,
     )
 
 
@@ -569,9 +702,11 @@ def wait_calibrated(session: Any, doors: int, *, deadline: float) -> dict[str, i
 
 def print_cell(row: dict[str, Any]) -> None:
     a, e, w = row["angle_latency"], row["event_latency_zenoh"], row["angle_write_to_publish"]
-    print(f"{row['doors']:4d} doors @ {row['odr_hz']:g} Hz ({row['window_s']} s): "
+    print(f"{row['doors']:4d} doors @ {row['odr_hz']:g} Hz, {row['doors_per_worker']} per worker "
+          f"({row['worker_processes']} processes, {row['window_s']} s): "
           f"workers {row['workers_cpu_pct_of_core']:.1f} % of a core "
-          f"({row['cpu_per_worker_pct']:.2f} %/worker, max {row['cpu_per_worker_max_pct']:.2f}); "
+          f"({row['cpu_per_door_pct']:.2f} %/door, {row['cpu_per_worker_pct']:.2f} %/worker process, "
+          f"max {row['cpu_per_worker_max_pct']:.2f}); "
           f"supervisor+router {row['supervisor_router_cpu_pct']:.1f} %; "
           f"boards {row['board_processes_cpu_pct']:.1f} %")
     print(f"      PSS {row['pss_per_worker_mb']} MB/worker (max {row['pss_per_worker_max_mb']}, "
@@ -590,8 +725,11 @@ def print_cell(row: dict[str, Any]) -> None:
         print(f"      event latency write->SSE client of the aggregator p50 {sse['p50_ms']} "
               f"p99 {sse['p99_ms']} max {sse['max_ms']} ms (n={sse['n']}); "
               f"aggregator CPU {row['aggregator_cpu_pct']} %")
-    print(f"      worker threads (% of a core per worker): {row['worker_threads_cpu_pct']}; "
+    print(f"      worker threads (% of a core per worker process): {row['worker_threads_cpu_pct']}; "
           f"loadavg {row['loadavg_before_after']}")
+    print(f"      boards' writes late against their clocks p99 {row['boards_write_late_p99_ms']} "
+          f"max {row['boards_write_late_max_ms']} ms (latencies count from the actual write); "
+          f"streams ended early {row['boards_stream_ended']}")
 
 
 def print_profile(directory: Path, top: int = 25) -> None:
@@ -627,6 +765,8 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="cProfile the workers' main threads and print it")
     ap.add_argument("--sse", action="store_true",
                     help="also run the aggregator (python -m web) and time events at an SSE client")
+    ap.add_argument("--doors-per-worker", default="1",
+                    help="comma-separated doors_per_worker values (worker groups; 1: a process a door)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here (bench/report.py reads it)")
     args = ap.parse_args()
     print(baseline_import())
@@ -639,24 +779,26 @@ def main() -> None:
               f"-> {64 * tracker * 100:.0f} % for 64 doors")
     print(f"machine: {os.cpu_count()} cores, loadavg {os.getloadavg()}")
     rows = []
-    for odr in (float(x) for x in args.odr.split(",")):
-        for n in (int(x) for x in args.doors.split(",")):
-            profile = Path(tempfile.mkdtemp(prefix="scale-prof-")) if args.profile else None
-            try:
-                cell = run_cell(n, odr, args.seconds, profile=profile, sse=args.sse)
-            except (TimeoutError, EOFError, BrokenPipeError, RuntimeError) as exc:
-                # the bench's own boards (or the daemon) could not start on this machine: the cell
-                # is not measured, the others still are
-                print(f"  {n:>2} doors @ {odr:g} Hz: not measured ({type(exc).__name__}: "
-                      f"{str(exc).splitlines()[0] if str(exc) else 'a board process died'}); "
-                      f"loadavg {os.getloadavg()}", flush=True)
-                continue
-            row = cell.row()
-            rows.append(row)
-            print_cell(row)
-            if profile is not None:
-                print_profile(profile)
-            sys.stdout.flush()
+    per_worker = [int(x) for x in args.doors_per_worker.split(",")]
+    cells = [(odr, n, g) for odr in (float(x) for x in args.odr.split(","))
+             for n in (int(x) for x in args.doors.split(",")) for g in per_worker]
+    for odr, n, group in cells:
+        profile = Path(tempfile.mkdtemp(prefix="scale-prof-")) if args.profile else None
+        try:
+            cell = run_cell(n, odr, args.seconds, profile=profile, sse=args.sse, doors_per_worker=group)
+        except (TimeoutError, EOFError, BrokenPipeError, RuntimeError) as exc:
+            # the bench's own boards (or the daemon) could not start on this machine: the cell
+            # is not measured, the others still are
+            print(f"  {n:>2} doors @ {odr:g} Hz, {group} per worker: not measured ({type(exc).__name__}: "
+                  f"{str(exc).splitlines()[0] if str(exc) else 'a board process died'}); "
+                  f"loadavg {os.getloadavg()}", flush=True)
+            continue
+        row = cell.row()
+        rows.append(row)
+        print_cell(row)
+        if profile is not None:
+            print_profile(profile)
+        sys.stdout.flush()
     if args.json:
         args.json.write_text(json.dumps({"command": " ".join(sys.argv), "rows": rows}, indent=1))
 
