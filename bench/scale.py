@@ -1,20 +1,28 @@
 """Many doors on one gateway: CPU, memory, latency and samples lost through the real daemon.
 
-    nice -n 5 .venv/bin/python bench/scale.py --doors 8,32,64,128 --odr 52,104 [--seconds 30]
+    flock /tmp/cpu-bench.lock nice -n 5 .venv/bin/python bench/scale.py --doors 8,64,128 --odr 104 \
+        --seconds 30 --sse --doors-per-worker 8,1
     .venv/bin/python bench/scale.py --doors 4 --odr 104 --seconds 20 --profile   # where a worker's CPU goes
 
-For every (doors, ODR) cell: N virtual boards (`sensors/virtual_board.py`, `office-day`, one seed
-per door) run in separate *board processes* on ptys with stable link paths, so what the workers
-cost is the workers' alone; `python -m gateway run` (the real supervisor, forkserver and workers)
-reads them through config ports that are those paths, exactly like real boards on
-/dev/serial/by-id/... After every door has calibrated, over a window of `--seconds`:
+For every (doors, ODR, doors per worker) cell: N prerecorded boards (`office-day` after a 15 s
+rest, one seed per door, each board's whole stream simulated in one vectorized run and encoded
+before the cell) run in separate *board processes* on ptys with stable link paths, one thread per
+16 boards writing each `$IMU` line when the board's clock says it is due (and answering `HELLO`),
+so what the workers cost is the workers' alone and 64 or 128 boards fit beside them (a live
+simulation per board cost ~4 % of a core at 104 Hz). `python -m gateway run` (the real supervisor,
+forkserver and workers; `doors_per_worker` from `--doors-per-worker`) reads them through config
+ports that are those paths, exactly like real boards on /dev/serial/by-id/... After every door has
+calibrated, over a window of `--seconds`:
 
-- CPU per worker: utime + stime from /proc/<pid>/stat over the window, and all workers together as
-  a share of one core; the supervisor (with the embedded Zenoh router) and the board processes too.
+- CPU per worker process and per door: utime + stime from /proc/<pid>/stat over the window, and
+  all workers together as a share of one core; the supervisor (with the embedded Zenoh router)
+  and the board processes too.
 - PSS per worker and in total (/proc/<pid>/smaps_rollup): shared pages (the forkserver's preloaded
   imports) are split between the processes that share them, so the total is the real footprint.
 - Latency board write -> angle at a Zenoh subscriber: the board process notes the host time at
-  which it wrote each sample (`t_us` -> write time, per door); every angle payload carries the
+  which it actually wrote each sample (how late the writes ran against the board clock is printed
+  too: up to one sample period by design, more if the board process was starved; `t_us` -> write
+  time, per door); every angle payload carries the
   `t_us` of the sample it was computed from, so its receive time minus that write time is the
   end-to-end latency (publication included). Same for events with a `t_us` (opened, closed,
   latched, ...) at an `AdvancedSubscriber` (`gateway.bus.subscribe_events`). p50/p99/max, and as
