@@ -51,8 +51,11 @@ SECTIONS = (
             f"nice -n 10 {PY} bench/gateways.py --netns --down 3 --cut 10", ""),
     Section("soak_offline", "Soak: 24 simulated hours of office-day, offline path (issue 9, item 4)",
             f"nice -n 10 {PY} bench/soak.py offline --hours 24 --odr 52 --seed 7", ""),
-    Section("soak_live", "Soak: the live daemon at accelerated time (issue 9, item 4)",
-            f"nice -n 10 {PY} bench/soak.py live --hours 1 --speed 30 --odr 52 --seed 7", ""),
+    Section("soak_live", "Soak: 24 simulated hours through the live daemon at 40x (issue 9, item 4)",
+            f"nice -n 10 {PY} bench/soak.py live --hours 24 --speed 40 --odr 52 --seed 7",
+            "About 37 minutes of wall time. The virtual board runs in its own process (`gateway board "
+            "--wait-for-host --backlog-s 5 --truth`) and the bench reads its truth; every hour says how "
+            "many samples the board streamed, dropped and the link lost."),
     Section("soak_live_8h", "Soak: the live daemon for 8 simulated hours at 40x (issue 9, item 4)",
             f"nice -n 10 {PY} bench/soak.py live --hours 8 --speed 40 --odr 52 --seed 7",
             "About 22 minutes of wall time on this machine (24 hours would take ~65); at 40x the pty "

@@ -1,7 +1,7 @@
 """Soak: a busy office door for a simulated day, through the offline path and through the live daemon.
 
     nice -n 10 .venv/bin/python bench/soak.py offline --hours 24 [--odr 52] [--seed 7]
-    nice -n 10 .venv/bin/python bench/soak.py live --hours 4 --speed 40 [--odr 52] [--seed 7]
+    nice -n 10 .venv/bin/python bench/soak.py live --hours 4 --speed 40 [--odr 52] [--seed 7] [--backlog-s 5]
 
 `offline`: `office-day` (hundreds of passages, closer, air pressure, night setback and sun: the
 board's temperature swings) is simulated in 60 s chunks, encoded as the board's bytes and fed to
@@ -11,13 +11,17 @@ replay verb's path without its per-sample JSON file (24 h of it would be gigabyt
 hour: this process's RSS, the angle error against the simulator's truth (p99 and max of |error|
 over every estimate, and at rest), closings the simulator made against `closed` events decided.
 
-`live`: the real daemon with the port `sim:office-day?seed=S&speed=X` (the virtual board in the
-worker, accelerated), a subscriber with history and recovery: the worker's RSS over time, the
-angle error of every received angle against the truth of the sample it was computed at (the board's
-own day re-simulated here from the seed in the board's steps, matched by unwrapped t_us), `closed`
-events paired with the simulator's closings by board time, hours counted in board time, how far the
-board fell behind its schedule, the link's lost samples, and the door's journal against what the
-subscriber got (events lost).
+`live`: the real daemon reading a virtual board in a process of its own (`python -m gateway board
+office-day --seed S --speed X --wait-for-host --backlog-s 5 --truth FILE`, docs/cli.md "board"):
+the board boots when the worker first writes to its pty, keeps up to 5 s of host time of output the
+worker has not read yet (what the pty alone holds at 1x; at 40x it holds 0.14 s), and writes the
+truth of every sample it streams. A subscriber with history and recovery gets the angles and
+events. Per board hour: the worker's RSS and CPU, the board's CPU, the angle error of every
+received angle against the truth of the very sample it was computed at (t_us unwrapped against the
+board's clock when the angle arrived), `closed` events paired with the simulator's closings, the
+samples the board streamed, dropped (the worker read too late) and the link lost (seq gaps), how
+late the board ran against its schedule and how far the angles trailed the board (host s; x speed
+= board s); at the end the door's journal against what the subscriber got (events lost).
 
 Memory "flat" = the last hour's RSS minus the first full hour's. CI runs neither (they take
 minutes); tests/test_faults*.py cover the fault paths quickly.

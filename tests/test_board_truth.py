@@ -106,9 +106,9 @@ def seq_gaps(samples: list[Sample]) -> int:
 
 @pytest.mark.parametrize(("backlog_s", "stall_s"), [(3.0, 0.8), (0.3, 1.2)])
 def test_backlog_keeps_whole_sentences_for_a_stalled_host(backlog_s: float, stall_s: float) -> None:
-    """At 40x, 0.8 s of host time is ~2 000 sentences, eight times what the pty holds: a 3 s backlog
+    """At 40x, 0.8 s of host time is ~1 700 sentences, six times what the pty holds: a 3 s backlog
     keeps every one; a 0.3 s backlog overflows and drops whole sentences (never half of one), each
-    counted on the board and seen as a sequence gap by the host."""
+    counted on the board; every sentence not dropped arrives."""
     sim = Simulation(scenarios()[SCENARIO], seed=SEEDS[0], odr_hz=52)
     board = VirtualBoard(sim, speed=40.0, backlog_s=backlog_s, wait_for_host=True).start()
     try:
@@ -117,22 +117,26 @@ def test_backlog_keeps_whole_sentences_for_a_stalled_host(backlog_s: float, stal
         decoder = StreamDecoder()
         first = read_samples(port, decoder, 100)
         time.sleep(stall_s)  # the host stalls: the board streams on
-        sent_at_stall_end = board.stats.samples_sent
-        rest = read_samples(port, decoder, sent_at_stall_end - len(first) - board.stats.samples_dropped)
+        board.stall(60.0, mid_line=False)  # then nothing more is written: the counts stand still
+        sent, dropped = board.stats.samples_sent, board.stats.samples_dropped
+        rest = read_samples(port, decoder, sent - dropped - len(first))
         port.close()
     finally:
         board.stop()
     got = first + rest
     assert not decoder.stats.drops  # no sentence was cut
+    assert got[0].seq == 0 and len(got) == sent - dropped
+    # seq counts every sentence from 0: the gaps, and any drops after the last one received, are
+    # exactly the sentences the board dropped.
+    assert seq_gaps(got) + (sent - 1 - got[-1].seq) == dropped
     if backlog_s > stall_s:
-        assert board.stats.samples_dropped == 0 and seq_gaps(got) == 0
+        assert dropped == 0
     else:
-        assert board.stats.samples_dropped > 0
-        assert seq_gaps(got) == board.stats.samples_dropped
+        assert dropped > 100
 
 
 def test_without_a_backlog_the_pty_alone_loses_a_stalled_host_s_samples() -> None:
-    """The old soak's loss: at 40x the pty holds ~0.13 s of host time, so 0.8 s of stall loses most
+    """The old soak's loss: at 40x the pty holds ~0.14 s of host time, so a 0.8 s stall loses most
     of it, some sentences cut in half."""
     sim = Simulation(scenarios()[SCENARIO], seed=SEEDS[1], odr_hz=52)
     board = VirtualBoard(sim, speed=40.0, wait_for_host=True).start()
@@ -146,8 +150,7 @@ def test_without_a_backlog_the_pty_alone_loses_a_stalled_host_s_samples() -> Non
         port.close()
     finally:
         board.stop()
-    dropped = board.stats.samples_dropped
-    assert dropped > 1000 and seq_gaps(first + rest) >= dropped  # a cut sentence can take its neighbour
+    assert board.stats.samples_dropped > 1000 and seq_gaps(first + rest) > 1000
 
 
 @given(t=st.integers(0, 1 << 40), lag=st.integers(0, WRAP_US - 1))
