@@ -406,8 +406,8 @@ def live(hours: float, odr: float, seed: int, speed: float, backlog_s: float) ->
                 for r in session.get(keys.state(site, "soak"), timeout=5.0):
                     if r.ok is not None:
                         state = json.loads(r.ok.payload.to_bytes())
-                if state.get("pid") != worker_pid:  # a new worker (or the first): its CPU from its start
-                    worker_pid, cpu_before["worker"] = state.get("pid"), 0.0
+                if "pid" in state and state["pid"] != worker_pid:  # a new worker (or the first):
+                    worker_pid, cpu_before["worker"] = state["pid"], 0.0  # its CPU from its start
                     pids.add(worker_pid)
                 with lock:
                     arrived, angles[:] = list(angles), []

@@ -186,7 +186,8 @@ def test_truth_file_unwraps_across_the_32_bit_wrap(tmp_path: Path) -> None:
 def test_board_verb_refuses_bad_flags_and_an_unwritable_truth(tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["board", SCENARIO, "--backlog-s", "-1"]) == 2
-    assert "--backlog-s must be >= 0" in capsys.readouterr().err
+    assert "--backlog-s must be a finite number >= 0" in capsys.readouterr().err
+    assert main(["board", SCENARIO, "--backlog-s", "inf"]) == 2  # an unbounded FIFO is no board's
     assert main(["board", SCENARIO, "--truth", str(tmp_path / "no" / "such" / "dir" / "t.jsonl")]) == 1
     assert "cannot write the truth file" in capsys.readouterr().err
 

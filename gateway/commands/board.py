@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -70,8 +71,8 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print(f"board: --seed must be >= 0, not {args.seed}", file=sys.stderr)
         return 2
-    if not args.backlog_s >= 0:
-        print(f"board: --backlog-s must be >= 0, not {args.backlog_s:g}", file=sys.stderr)
+    if not (math.isfinite(args.backlog_s) and args.backlog_s >= 0):
+        print(f"board: --backlog-s must be a finite number >= 0, not {args.backlog_s:g}", file=sys.stderr)
         return 2
     simulation = Simulation(library[args.scenario], seed=args.seed, odr_hz=args.odr)
     truth: TruthWriter | None = None
