@@ -235,11 +235,26 @@ def _alive(rig: WorkerRig) -> str:
     return "worker kept running"
 
 
+def _after_outage(rig: WorkerRig, d: str, end: float) -> tuple[float, dict[str, Any]]:
+    """Seconds from the end of an outage to the door's `sensor_online`, and its state then. An outage
+    longer than the swing bridges (0.5 s) loses a door's track: the leaf may have been moved while no
+    samples came, so the door is `referencing` (position unknown, no angle) until a closing shows its
+    frame (gateway/pipeline.py `_lost_track`); these boards rest, so that is where it stays."""
+    on = rig.sub.event("sensor_online", d, after=end - 0.5, timeout=15.0)
+    return max(on["_recv"] - end, 0.0), rig.state()
+
+
+def _track(state: dict[str, Any]) -> str:
+    return ("position unknown, no angle (referencing) until a closing shows the frame"
+            if state.get("referencing") else f"position {state.get('position')}")
+
+
 def unplug_replug(rig: WorkerRig, loops: int = 3, away_s: float = 2.0) -> FaultResult:
     d = rig.door.id
     t0 = time.time()
     worst = 0.0
     offline = online = 0
+    state: dict[str, Any] = {}
     for _ in range(loops):
         cut = time.time()
         rig.board.unplug()
@@ -248,14 +263,14 @@ def unplug_replug(rig: WorkerRig, loops: int = 3, away_s: float = 2.0) -> FaultR
         time.sleep(away_s)
         back = time.time()
         rig.board.replug()
-        rig.sub.event("sensor_online", d, after=back, timeout=15.0)
+        recover, state = _after_outage(rig, d, back)
         online += 1
-        worst = max(worst, rig.sub.first_angle_after(d, back) - back)
+        worst = max(worst, recover)
     lost = rig.sub.lost([d], t0)
     return FaultResult("serial unplug/replug", f"{loops} loops: sensor_offline {offline}x, "
-                       f"sensor_online {online}x; {_alive(rig)}", len(lost), worst,
-                       {"reconnects": rig.state()["link"]["reconnects"], "offline": offline,
-                        "online": online})
+                       f"sensor_online {online}x; then {_track(state)}; {_alive(rig)}", len(lost), worst,
+                       {"reconnects": state["link"]["reconnects"], "offline": offline,
+                        "online": online, "referencing": state.get("referencing")})
 
 
 def corruption(rig: WorkerRig, rate: float = 0.01, seconds: float = 8.0) -> FaultResult:
@@ -306,14 +321,13 @@ def stall_mid_line(rig: WorkerRig, seconds: float = 3.0) -> FaultResult:
     rig.board.stall(seconds, mid_line=True)
     off = rig.sub.event("sensor_offline", d, after=t0, timeout=10.0)
     end = t0 + seconds
-    on = rig.sub.event("sensor_online", d, after=end - 0.5, timeout=15.0)
-    recover = rig.sub.first_angle_after(d, end) - end
+    recover, state = _after_outage(rig, d, end)
     lost = rig.sub.lost([d], t0)
     return FaultResult(f"board stops mid-line ({seconds:g} s)",
                        f"sensor_offline after {off['time'] - t0:.2f} s, sensor_online "
-                       f"{on['time'] - end:+.2f} s after it resumed; the half line was dropped; "
-                       f"{_alive(rig)}",
-                       len(lost), recover)
+                       f"{recover:.2f} s after it resumed; the half line was dropped; then "
+                       f"{_track(state)}; {_alive(rig)}",
+                       len(lost), recover, {"referencing": state.get("referencing")})
 
 
 def wrong_baud(rig: WorkerRig, seconds: float = 5.0) -> FaultResult:
@@ -323,11 +337,12 @@ def wrong_baud(rig: WorkerRig, seconds: float = 5.0) -> FaultResult:
     time.sleep(seconds)
     rig.board.wrong_baud(False)
     end = time.time()
-    recover = rig.sub.first_angle_after(d, end) - end
+    recover, state = _after_outage(rig, d, end)
     names = rig.sub.names(d, t0)
     lost = rig.sub.lost([d], t0)
-    return FaultResult(f"wrong baud ({seconds:g} s)", f"events {names or 'none'}; {_alive(rig)}",
-                       len(lost), recover, {"events": names})
+    return FaultResult(f"wrong baud ({seconds:g} s)", f"events {names or 'none'}; then {_track(state)}; "
+                       f"{_alive(rig)}", len(lost), recover, {"events": names,
+                                                              "referencing": state.get("referencing")})
 
 
 def t_us_jumps(rig: WorkerRig, jumps: tuple[int, ...] = (10_000_000, -5_000_000, 2**31)) -> FaultResult:

@@ -49,7 +49,6 @@ from gateway.closing.detector import (
     IMPACT_FRACTION,
     IMPACT_GAP_M,
     IMPACT_SIGMAS,
-    approach_rate_dps,
     zone_deg,
 )
 from gateway.closing.swing import MAX_DT_S as SWING_MAX_DT_S
@@ -70,6 +69,7 @@ from gateway.estimation.estimator import (
     HINGE_TILT_TOL_RAD,
     REZERO_SD_DEG,
 )
+from gateway.estimation.noise import moved_rate_dps
 from gateway.estimation.stillness import chi2_threshold
 from sensors.calibration import (
     CalibrationDocument,
@@ -343,7 +343,7 @@ class FrameSearch:
 
     def __init__(self, noise: SensorNoise, radius_m: float) -> None:
         self.swing = SwingIntegrator(noise)
-        self.approach_dps = approach_rate_dps(noise)
+        self.approach_dps = moved_rate_dps(noise)
         self.reach_deg = zone_deg(IMPACT_GAP_M, radius_m)
         self.radius_m = radius_m
         self.impact_step_g = IMPACT_SIGMAS * math.sqrt(2.0 * noise.acc_var[0])
@@ -426,6 +426,7 @@ class DoorPipeline:
         # since the anchor rest, with the events among them, replayed once the frame is found
         self._held: list[TimedSample | Event] = []
         self._anchor_deg = 0.0  # the search's swing angle at _held[0]
+        self._anchor_learned: tuple[np.ndarray, np.ndarray] | None = None  # the estimator's, at _held[0]
         # the start-up `calibrated` event, at once: in the output stream it waits with the held samples
         self.calibrated_event: Event | None = None
         self.config_conflict: str | None = None  # why the board cannot run with this config
@@ -433,7 +434,6 @@ class DoorPipeline:
         self._was_still = False
         self._in_impact = False
         self._prev_t = 0.0
-        self._last_rate_dps = 0.0
         self._estimated = 0
         self.samples = 0
         if isinstance(calibration, CalibrationDocument):
@@ -626,11 +626,14 @@ class DoorPipeline:
             out.extend(self._measure_frame(ts, e))
         if e.gap:
             dt = ts.t_s - self._prev_t
-            if self._lost_track(dt, e):
-                return self._search_again(ts, dt)
+            if self._searchable() and self._lost_track(dt):
+                return self._search_again(ts, Event("gap", t_us, {"dt_s": round(dt, 4), "referencing": True}))
             out.append(Event("gap", t_us, {"dt_s": round(dt, 4)}))
+        if e.lost and self._searchable():
+            return self._search_again(ts, Event("track_lost", t_us, {
+                "reason": e.lost, "angle_deg": round(e.angle_deg, 3),
+                "uncertainty_deg": round(e.uncertainty_deg, 3)}))
         self._prev_t = ts.t_s
-        self._last_rate_dps = e.rate_dps
         impact = e.ringing
         if impact and not self._in_impact:
             out.append(Event("impact", t_us, {"angle_deg": round(e.angle_deg, 3),
@@ -649,35 +652,34 @@ class DoorPipeline:
                     out.extend(self.rezero(v.t_us))
         return out
 
-    def _lost_track(self, dt: float, e: AngleEstimate) -> bool:
-        """A door's samples stopped for longer than the swing bridges (`swing.MAX_DT_S`) while its
-        leaf turned: at the last sample before the gap or the first after it, at a rate a person
-        or a closer moves a leaf with (the closing detector's `approach_rate_dps`). Where it went is
-        then unknown. A gap between two rests keeps the angle (the leaf is taken to be where it was;
-        the first closing after it checks); so does one on a closed leaf that air pressure rattles
-        on its seals, which the stillness test calls moving half the time."""
-        if not (self.config.kind == "door" and dt > SWING_MAX_DT_S and self._estimated > 1
-                and self.estimator is not None
-                and self.calibration is not None and self.estimator.mode == "product"):
-            return False
-        turning = approach_rate_dps(self.estimator.noise)
-        return abs(e.rate_dps) > turning or abs(self._last_rate_dps) > turning
+    def _searchable(self) -> bool:
+        """A door tracked by the product estimator since a first sample: one that can lose its track
+        and search for its frame again."""
+        return (self.config.kind == "door" and self._estimated > 1 and self.estimator is not None
+                and self.calibration is not None and self.estimator.mode == "product")
 
-    def _search_again(self, ts: TimedSample, dt: float) -> list[Output]:
-        """Samples were lost while the leaf moved: predicted across the gap, the angle came out tens
-        of degrees off with a confidence it did not have (the tilt's weak angle information applied
-        to a prior of hundreds of degrees), the closing detector never again saw the leaf reach its
-        frame and no closing was decided after one 3 s USB hiccup (tests/test_closing_gaps.py).
-        As after a late start, no angle is published until a closing shows the frame again
-        (`FrameSearch`): the `gap` event says so (`referencing`)."""
+    def _lost_track(self, dt: float) -> bool:
+        """A door's samples stopped for longer than the swing bridges (`swing.MAX_DT_S`): where the
+        leaf is after the gap is unknown, even when it was at rest on both sides. A person opens a
+        leaf past the strike's reach and leaves it at rest within a fraction of a second
+        (2 sqrt(reach / ALPHA_HUMAN) = 0.1 s), and the live soak's 1-9 s gaps hid whole openings:
+        bridged, a door held open at 62 deg read closed for minutes (tests/test_track_lost.py)."""
+        return dt > SWING_MAX_DT_S
+
+    def _search_again(self, ts: TimedSample, why: Event) -> list[Output]:
+        """The door's track is lost: samples were lost while the leaf moved (`gap` with
+        `referencing`), or the estimate left the range a leaf on hinges can be in (`track_lost`,
+        `AngleEstimate.lost`). Predicted across a gap the angle came out tens of degrees off with a
+        confidence it did not have, the closing detector never again saw the leaf reach its frame
+        and no closing was decided after one 3 s USB hiccup (tests/test_closing_gaps.py). As after a
+        late start, no angle is published until a closing shows the frame again (`FrameSearch`)."""
         assert self.estimator is not None
         self._search = FrameSearch(self.estimator.noise, self.config.radius_m)
         self._held = []
         self._prev_t = ts.t_s
         self._was_still = False
         self._in_impact = False
-        return [Pending(ts.sample.t_us, referencing=True),
-                Event("gap", ts.sample.t_us, {"dt_s": round(dt, 4), "referencing": True})]
+        return [Pending(ts.sample.t_us, referencing=True), why]
 
     # -- at a rest of unknown angle ------------------------------------------------------------
     def _event_out(self, ev: Output) -> list[Output]:
@@ -692,20 +694,32 @@ class DoorPipeline:
         come with the replay, so every sample still gets exactly one line, in time order)."""
         assert self.estimator is not None and self._search is not None
         e = self.estimator.update(ts)
-        frame_deg = self._search.update(ts, e)
         out: list[Output] = []
+        if e.gap and self._lost_track(ts.t_s - self._prev_t):
+            # The swing integral cannot bridge it: what was held no longer relates to any frame
+            # found after it (a leaf opened within the gap made the held rest read 58 deg open).
+            out = self._unheld()
+            self._search = FrameSearch(self.estimator.noise, self.config.radius_m)
+        self._prev_t = ts.t_s
+        frame_deg = self._search.update(ts, e)
         if not self._held:
             if not e.still:
-                return [Pending(ts.sample.t_us, referencing=True)]
+                return [*out, Pending(ts.sample.t_us, referencing=True)]
             self._anchor_deg = self._search.swing.angle_deg  # the replay starts on a rest
+            self._anchor_learned = self.estimator.learned()
         elif e.still and ts.t_s - self._held[0].t_s > MAX_HELD_S:
-            out = [Pending(p.sample.t_us, referencing=True) if isinstance(p, TimedSample) else p
-                   for p in self._held]
-            self._held, self._anchor_deg = [], self._search.swing.angle_deg
+            out = self._unheld()
+            self._anchor_deg = self._search.swing.angle_deg
+            self._anchor_learned = self.estimator.learned()
         self._held.append(ts)
         if frame_deg is not None:
             out.extend(self._referenced(ts, frame_deg))
         return out
+
+    def _unheld(self) -> list[Output]:
+        """The held samples' lines leave without an angle (with the events among them), in order."""
+        held, self._held = self._held, []
+        return [Pending(p.sample.t_us, referencing=True) if isinstance(p, TimedSample) else p for p in held]
 
     def _referenced(self, ts: TimedSample, frame_deg: float) -> list[Output]:
         """The frame is found: a fresh estimator (and closing monitor) over the held samples, started
@@ -717,19 +731,28 @@ class DoorPipeline:
         sd = search.frame_sd_deg
         self._start(self.calibration, None)
         assert self.estimator is not None
+        self.estimator.adopt(self._anchor_learned)
         self.estimator.rezero(angle, sd)
         if self.closing is not None:
             self.closing.swing.angle_deg = angle
         first = next(p for p in held if isinstance(p, TimedSample))
         out: list[Output] = []
         for p in held[:-1]:
-            out.extend(self._estimate(p) if isinstance(p, TimedSample) else [p])
-        out.append(Event("referenced", ts.sample.t_us, {
-            "angle_at_start_deg": round(angle, 3), "uncertainty_deg": round(sd, 3),
-            "held_s": round(ts.t_s - first.t_s, 3),
-            "held_samples": sum(isinstance(p, TimedSample) for p in held)}))
-        out.extend(self._estimate(ts))
+            out.extend(self._replay(p))
+        if self._search is None:  # the replay kept the track (else it said why: `track_lost`)
+            out.append(Event("referenced", ts.sample.t_us, {
+                "angle_at_start_deg": round(angle, 3), "uncertainty_deg": round(sd, 3),
+                "held_s": round(ts.t_s - first.t_s, 3),
+                "held_samples": sum(isinstance(p, TimedSample) for p in held)}))
+        out.extend(self._replay(ts))
         return out
+
+    def _replay(self, p: TimedSample | Event) -> list[Output]:
+        """A held sample or event once the frame is found; the search again if the track is lost
+        during the replay."""
+        if not isinstance(p, TimedSample):
+            return self._event_out(p)
+        return self._probe(p) if self._search is not None else self._estimate(p)
 
     # -- a window's closed reference ------------------------------------------------------------
     def _measure_frame(self, ts: TimedSample, e: AngleEstimate) -> list[Output]:
@@ -792,11 +815,7 @@ class DoorPipeline:
         awaiting the start-up calibration as `calibrating`, those awaiting the frame as
         `referencing`, with the events among them in order. The search itself goes on if samples
         come after: they are held from their next rest."""
-        out = self._release(math.inf)
-        held, self._held = self._held, []
-        out.extend(Pending(p.sample.t_us, referencing=True) if isinstance(p, TimedSample) else p
-                   for p in held)
-        return out
+        return self._release(math.inf) + self._unheld()
 
     # -- hooks ---------------------------------------------------------------------------------
     def rezero(self, t_us: int, angle_deg: float = 0.0, sigma_deg: float = REZERO_SD_DEG) -> list[Output]:

@@ -20,6 +20,8 @@ def test_link_faults_unplug_loop_mid_line_stall_wrong_baud(tmp_path: Path) -> No
     for r in (unplug, stall, baud):
         assert r.events_lost == 0, r
         assert r.recover_s is not None
+        # seconds without samples: the resting leaf may have been moved meanwhile, its track is lost
+        assert r.details["referencing"] is True, r
     assert "sensor_offline" in baud.details["events"]  # nothing valid arrives at the wrong baud
 
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from gateway.estimation import AngleEstimate, SensorNoise
+from gateway.estimation.noise import moved_rate_dps
 from sensors.samples import TimedSample
 
 # Geometry of a latch: bolt throw (12-18 mm) plus the strike's flared lip (6-14 mm) reach at most
@@ -47,8 +48,6 @@ IMPACT_GAP_M = 0.050
 # A leaf that a closer brought toward the frame and that stopped within 120 mm of it (narrower than
 # a person can pass) failed to close; at rest wider open it is simply open.
 STALL_GAP_M = 0.120
-APPROACH_MIN_DPS = 2.0  # slower than this the leaf is not being closed (a closer sweeps at >= 10 deg/s)
-APPROACH_SIGMAS = 5.0  # and well above the gyro noise
 APPROACH_SAMPLES = 2
 APPROACH_MEMORY_S = 0.6  # the approach must be this recent (rate is held near 0 once the leaf rings)
 IMPACT_SIGMAS = 8.0  # a per-sample false-trigger probability of ~1e-15 for Gaussian noise
@@ -85,12 +84,6 @@ class Closing:
     uncertainty_deg: float
 
 
-def approach_rate_dps(noise: SensorNoise) -> float:
-    """The rate a leaf is moved at by a person or a closer: at least APPROACH_MIN_DPS and well out
-    of the gyro's noise (APPROACH_SIGMAS of it)."""
-    return max(APPROACH_MIN_DPS, APPROACH_SIGMAS * math.sqrt(noise.gyro_var[2]))
-
-
 def zone_deg(gap_m: float, radius_m: float) -> float:
     """Leaf angle at which the board, `radius_m` from the hinge, is `gap_m` from its closed place."""
     return math.degrees(math.asin(min(gap_m / radius_m, 1.0)))
@@ -103,7 +96,7 @@ class ClosingDetector:
         self.radius_m = float(radius_m)
         self.impact_deg = zone_deg(IMPACT_GAP_M, radius_m)
         self.stall_deg = zone_deg(STALL_GAP_M, radius_m)
-        self.approach_dps = approach_rate_dps(noise)
+        self.approach_dps = moved_rate_dps(noise)
         # Noise of a one-sample difference of the leaf-normal axis.
         self.impact_step_g = IMPACT_SIGMAS * math.sqrt(2.0 * noise.acc_var[0])
         self.open = False  # start-up: a calibrated board starts at rest, closed (the estimator's zero)

@@ -24,7 +24,7 @@ import numpy as np
 
 from gateway.estimation.drift import ThesisDriftStage
 from gateway.estimation.hinge_ekf import AL, BG, OM, TH, HingeEKF, Prior, ProcessNoise
-from gateway.estimation.noise import DEG, G0, SensorNoise
+from gateway.estimation.noise import DEG, G0, SensorNoise, moved_rate_dps
 from gateway.estimation.stillness import DEFAULT_P_FALSE, StillnessDetector, chi2_threshold
 from gateway.estimation.thesis_door import ThesisDoorFilter
 from gateway.estimation.thesis_window import ThesisWindowFilter
@@ -90,6 +90,13 @@ ALPHA_HUMAN_DPS2 = math.degrees(20.0)  # 20 rad/s²: ProcessNoise.physical's pus
 JERK_HUMAN = 20.0 / 0.1  # rad/s³
 RING_HOLD_S = 0.25  # ringing is over when no sign of it for this long (the stillness window)
 RESTITUTION_MAX = 0.5  # a leaf rebounds from frame or stop at most at half its impact speed
+# Where a door's leaf can be: its frame stops it at 0 (the seals give FRAME_SD_DEG), and no leaf on
+# hinges opens past 180 deg (it folds back onto the wall it hangs on). A door's estimate whose
+# GATE_P interval lies wholly outside that range contradicts the hinge, and one whose interval spans
+# all of it knows nothing: either way its track is lost (`AngleEstimate.lost`; the pipeline then
+# searches for the frame again). Found by the live soak: after samples were lost the angle read
+# -17 deg with a 1.6 deg sd, then ran away to ~10^4 deg, for hours.
+LEAF_RANGE_DEG = 180.0
 
 
 def gyro_delay_s(odr_hz: float) -> float:
@@ -139,6 +146,9 @@ class AngleEstimate:
     acc_rejected: bool  # accelerometer not used for this sample (gate or saturation)
     gap: bool  # samples were lost just before this one
     ringing: bool = False  # after an impact: gyro not integrated, rate held near 0 (rebound)
+    # a door's track is lost: "beyond_frame", "beyond_range" (past LEAF_RANGE_DEG) or "unknown"
+    # (its uncertainty spans the leaf's whole range); "" while tracked
+    lost: str = ""
 
 
 class AngleEstimator:
@@ -162,6 +172,8 @@ class AngleEstimator:
         self._gyro_limit = SATURATION_FRACTION * gyro_fs_dps
         self._gz_offset = noise.gyro_offset[2]
         self._gap_dt = GAP_PERIODS / noise.odr_hz
+        self._period = 1.0 / noise.odr_hz
+        self._moved_dps = moved_rate_dps(noise)
         self._last_t: float | None = None
         self._last_gz = 0.0
         self._last_f: tuple[float, float] | None = None
@@ -237,6 +249,7 @@ class AngleEstimator:
         self._rest_recent = deque(maxlen=self.detector.n)
         self._rest_average_s = math.sqrt(max(n.acc_var[0], n.acc_var[1]) / (n.odr_hz * self.ekf.q.offset))
         self._turn_gate = chi2_threshold(1, GATE_P)
+        self._range_k = math.sqrt(self._turn_gate)  # the GATE_P interval, in standard deviations
         self._lead_s = gyro_delay_s(n.odr_hz)  # output = state carried forward by the gyro's delay
         # what two still samples differ by at most (chi-square, 2 dof, at the gate's probability)
         self._acc_step_noise = math.sqrt(2.0 * max(n.acc_var[0], n.acc_var[1]) * chi2_threshold(2, GATE_P))
@@ -283,6 +296,9 @@ class AngleEstimator:
         ekf = self.ekf
         if gap:
             self.detector.reset()
+            if self._bridges(gz):
+                self._bridge(dt - self._period)
+                dt = self._period
         jolt = dt > 0 and not gap and (abs(gz - self._last_gz) > 2.0 * ALPHA_HUMAN_DPS2 * dt
                                        or self._acc_jolt(acc, dt))
         self._last_gz = gz
@@ -361,8 +377,40 @@ class AngleEstimator:
             int(ts.sample.t_us), float(ts.t_s), float((ekf.x[TH] + lead * ekf.x[OM]) / DEG),
             float(ekf.x[OM] / DEG),
             math.sqrt(max(var, 0.0)) / DEG, bool(still), bool(acc_sat or gyro_sat),
-            bool(ekf.acc_rejected), bool(gap), bool(ringing),
+            bool(ekf.acc_rejected), bool(gap), bool(ringing), self._lost(),
         )
+
+    def _bridges(self, gz: float) -> bool:
+        """A gap between samples on a leaf no one moved: neither the filter's rate before it nor the
+        gyro's after it is one a person or a closer turns a leaf at (`moved_rate_dps`). The leaf is
+        then taken to be where it was (`_bridge`); a leaf that moved in the gap is the pipeline's
+        to re-find (`DoorPipeline._lost_track`)."""
+        rate_before = abs(float(self.ekf.x[OM])) / DEG
+        rate_after = abs(gz - float(self.ekf.x[BG]) / DEG)
+        return max(rate_before, rate_after) <= self._moved_dps
+
+    def _bridge(self, span_s: float) -> None:
+        """Across a gap on an unmoved leaf the angle stays and only the calibration states' random
+        walks go on. Predicted instead, the jerk model's variance over seconds (q_j dt^5 / 20:
+        10^4 deg after 5 s) let the hinge tilt's weak angle information drag the angle tens of
+        degrees the next samples (bench/soak.py live, hours 1-2)."""
+        self._flush_rest()
+        if span_s > 0:
+            self.ekf.hold(span_s, self._zupt_omega_sd, self._zupt_alpha_sd)
+
+    def _lost(self) -> str:
+        """Why a door's track is lost (`LEAF_RANGE_DEG`), "" while it is not."""
+        if self.kind != "door":
+            return ""
+        theta, sd = float(self.ekf.x[TH]) / DEG, math.sqrt(max(float(self.ekf.P[TH, TH]), 0.0)) / DEG
+        k = self._range_k
+        if 2.0 * k * sd > LEAF_RANGE_DEG:
+            return "unknown"
+        if theta < -k * math.hypot(sd, FRAME_SD_DEG):
+            return "beyond_frame"
+        if theta - k * sd > LEAF_RANGE_DEG:
+            return "beyond_range"
+        return ""
 
     def _rest_constraints(self) -> None:
         """After a still sample (or block): zero velocity, the frame stop."""
@@ -370,7 +418,10 @@ class AngleEstimator:
         # A window's ZUPT keeps teaching its calibration (its gravity is the angle at rest; held
         # out, the quick bench's bottom-hinged 60-90 deg openings lost 0.7 deg); a door's does not.
         ekf.zero_velocity(self._zupt_omega_sd, self._zupt_alpha_sd, learn=self.kind == "window")
-        if ekf.x[TH] < 0.0:  # the leaf cannot be beyond its stop
+        # The leaf cannot be beyond its stop: an angle a little below 0 is put on it; one below by
+        # more than its uncertainty allows is a lost track (`_lost`), which a clamp would hide.
+        theta_sd = math.sqrt(max(float(ekf.P[TH, TH]), 0.0))
+        if -self._range_k * math.hypot(theta_sd, math.radians(FRAME_SD_DEG)) <= ekf.x[TH] < 0.0:
             ekf.set_angle(0.0, math.radians(FRAME_SD_DEG))
         ekf.symmetrize()
 
@@ -513,6 +564,22 @@ class AngleEstimator:
             self.thesis.ekf.P[3, :] = 0.0
             self.thesis.ekf.P[:, 3] = 0.0
             self.thesis.ekf.P[3, 3] = math.radians(sigma_deg) ** 2
+
+    def learned(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """What this filter learned of the board (gyro bias, scale, offsets, lever: `HingeEKF.learned`),
+        for a fresh filter on the same board (`adopt`); None for the thesis filter."""
+        if self.mode != "product":
+            return None
+        self.flush()
+        return self.ekf.learned()
+
+    def adopt(self, learned: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Start from another filter's `learned` states (taken at the same instant) instead of the
+        calibration's: the bias has drifted with the temperature since, and a fresh filter on a
+        closed door rattled on its seals (never still for long) integrated that drift below the
+        frame within a minute (`tests/test_track_lost.py`)."""
+        if learned is not None and self.mode == "product":
+            self.ekf.adopt(learned)
 
     @property
     def angle_deg(self) -> float:

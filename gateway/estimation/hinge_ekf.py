@@ -66,6 +66,7 @@ TH, OM, AL, BG, KG, OX, OY, SR, SX, MU, LD = range(11)
 DIM = 11
 STATE_NAMES = ("theta", "omega", "alpha", "b", "k", "o_x", "o_y", "s_r", "s_x", "mu", "d")
 CALIBRATION = np.array([KG, OX, OY, SR, SX, MU, LD])  # constant or slow: learned over many samples
+LEARNED = np.array([BG, KG, OX, OY, SR, SX, MU, LD])  # all but the leaf's motion (theta, omega, alpha)
 
 
 @dataclass(frozen=True, slots=True)
@@ -414,6 +415,27 @@ class HingeEKF:
         self.P[TH, :] = 0.0
         self.P[:, TH] = 0.0
         self.P[TH, TH] = sd_rad * sd_rad
+
+    def learned(self) -> tuple[np.ndarray, np.ndarray]:
+        """The bias and calibration states and their covariance (copies): what outlives a track."""
+        j = LEARNED
+        return self.x[j].copy(), self.P[np.ix_(j, j)].copy()
+
+    def adopt(self, learned: tuple[np.ndarray, np.ndarray]) -> None:
+        """Take another filter's `learned` states at this instant; angle, rate and acceleration stay
+        this filter's, uncorrelated with them."""
+        x, p = learned
+        j = LEARNED
+        self.x[j] = x
+        self.P[j, :] = 0.0
+        self.P[:, j] = 0.0
+        self.P[np.ix_(j, j)] = p
+
+    def hold(self, duration_s: float, omega_sd: float, alpha_sd: float) -> None:
+        """The leaf held where it is for `duration_s` (a gap in the samples on an unmoved leaf): the
+        random walks go on, omega = alpha = 0 within the given resolution."""
+        self._random_walks(duration_s)
+        self.stop(omega_sd, alpha_sd)
 
     def stop(self, omega_sd: float, alpha_sd: float) -> None:
         """A collision: the leaf's rate is gone (0 within the rebound), decorrelated from the rest."""

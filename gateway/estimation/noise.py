@@ -8,6 +8,7 @@ estimators derives from these numbers or from datasheet/physics constants stated
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +18,10 @@ from sensors.mounting import AxisMap
 
 G0 = 9.80665  # m/s² per g (standard gravity; the accelerometer reports g)
 DEG = np.pi / 180.0
+# The slowest a person or a door closer turns a leaf (a closer sweeps at >= 10 deg/s): slower, and
+# out of the gyro's noise by fewer sigmas, the leaf is not being moved by either.
+MOVED_MIN_DPS = 2.0
+MOVED_SIGMAS = 5.0
 
 
 class NoiseModelError(ValueError):
@@ -83,3 +88,10 @@ class SensorNoise:
             raise NoiseModelError(f"noise model: missing field {exc.args[0]!r}") from exc
         except (TypeError, ValueError) as exc:
             raise NoiseModelError(f"noise model: {exc}") from exc
+
+
+def moved_rate_dps(noise: SensorNoise) -> float:
+    """The rate a leaf is moved at by a person or a closer: at least MOVED_MIN_DPS and well out of
+    the gyro's noise (MOVED_SIGMAS of it). The closing detector's approach, the frame search, and
+    what a gap in the samples may be bridged across (the estimator and the pipeline) use it."""
+    return max(MOVED_MIN_DPS, MOVED_SIGMAS * math.sqrt(noise.gyro_var[2]))
