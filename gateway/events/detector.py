@@ -67,6 +67,7 @@ class DoorEventDetector:
         self._impact: ImpactDetector | None = None
         self._attitude: AttitudeWatch | None = None
         self._faults: SampleFaults | None = None
+        self._stuck: frozenset[int] = frozenset()  # the stuck channels last reported
         self.calibrated = False
         self.calibrating = False
         # calibrated, the frame still searched for (gateway/pipeline.py FrameSearch): angle unknown
@@ -157,12 +158,13 @@ class DoorEventDetector:
         acc, gyro = (s.ax, s.ay, s.az), (s.gx, s.gy, s.gz)
         f = self._faults
         if f is not None:
-            was_sat, was_stuck = f.saturated, frozenset(f.stuck)
+            was_sat, changes = f.saturated, f.stuck_changes
             f.sample(ts.t_s, (*acc, *gyro))
             if f.saturated != was_sat:
                 out += self._fault_flag("saturation", f.saturated, was_sat, s.t_us, host_time, {})
-            if f.stuck != was_stuck:
-                for i in sorted(f.stuck | was_stuck):
+            if f.stuck_changes != changes:
+                was_stuck, self._stuck = self._stuck, frozenset(f.stuck)
+                for i in sorted(self._stuck | was_stuck):
                     out += self._fault_flag(f"stuck:{CHANNELS[i]}", i in f.stuck, i in was_stuck,
                                             s.t_us, host_time, {"channel": CHANNELS[i]})
         if self._attitude is not None:

@@ -61,6 +61,7 @@ class SampleFaults:
         self._runs = [0] * 6
         self.saturated = False
         self.stuck: set[int] = set()
+        self.stuck_changes = 0  # counts changes of `stuck`: a caller tells a change without a copy
 
     def set_full_scale(self, acc_fs_g: float, gyro_fs_dps: float,
                        sd: tuple[float, ...] | None = None) -> None:
@@ -91,12 +92,15 @@ class SampleFaults:
                 last[i] = v
                 if runs[i] != 1:
                     runs[i] = 1
-                    self.stuck.discard(i)
+                    if i in self.stuck:
+                        self.stuck.discard(i)
+                        self.stuck_changes += 1
                 continue
             runs[i] += 1
             need = needs[i]
-            if need is not None and runs[i] >= need and abs(v) < lim[i]:
+            if need is not None and runs[i] >= need and abs(v) < lim[i] and i not in self.stuck:
                 self.stuck.add(i)  # a rail is saturation's business, not stuck's
+                self.stuck_changes += 1
 
 
 CHANNELS = ("acc_x", "acc_y", "acc_z", "gyro_x", "gyro_y", "gyro_z")
