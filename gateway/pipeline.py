@@ -769,8 +769,7 @@ class DoorPipeline:
         if not (e.still and not e.ringing and len(self._recent_xy) == n):
             return []
         f = (sum(v[0] for v in self._recent_xy) / n, sum(v[1] for v in self._recent_xy) / n)
-        u0 = self.estimator.ekf.u0
-        side = math.copysign(math.hypot(*f), float(u0[1]))
+        side = math.copysign(math.hypot(*f), self.estimator.closed_rest[1])
         angle = gravity_angle_deg(f, (0.0, side))
         gate = WINDOW_CLOSED_SIGMAS
         if abs(angle) > gate * absolute_window_sd_deg(self.estimator.noise, f, angle) or \
@@ -778,8 +777,7 @@ class DoorPipeline:
             return []
         self._frame_unmeasured, self._reference_sd = False, 0.0
         before = e.angle_deg
-        self.estimator.ekf.u0 = np.array(f, dtype=float)
-        self.estimator.rezero(0.0, FRAME_SD_DEG)
+        self.estimator.measure_frame(f, FRAME_SD_DEG)
         return [Event("frame_measured", ts.sample.t_us, {"angle_before_deg": round(before, 3),
                                                          "rest_g": [round(v, 5) for v in f]})]
 

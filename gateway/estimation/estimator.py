@@ -582,6 +582,17 @@ class AngleEstimator:
             self.ekf.adopt(learned)
 
     @property
+    def closed_rest(self) -> tuple[float, float]:
+        """A window's leaf-frame x-y specific force at its closed rest (`HingeEKF.u0`)."""
+        return float(self.ekf.u0[0]), float(self.ekf.u0[1])
+
+    def measure_frame(self, rest_xy: tuple[float, float], sd_deg: float = FRAME_SD_DEG) -> None:
+        """A window's rest measured at its frame becomes its closed reference (§5.4, as a calibration
+        made closed), and the angle is 0 there."""
+        self.ekf.u0 = np.array(rest_xy, dtype=float)
+        self.rezero(0.0, sd_deg)
+
+    @property
     def angle_deg(self) -> float:
         return (self.ekf.x[TH] if self.mode == "product" else self.thesis.angle_rad) / DEG
 
