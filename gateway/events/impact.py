@@ -7,6 +7,13 @@ squared norm over the per-axis variance is chi-square with 3 degrees of freedom 
 the stillness detector, docs/estimation.md, at a far smaller false-alarm probability: this one rings
 an alarm). The pipeline's own `impact` event (a gyro rate step no hand can make) is a hit too.
 
+A leaf is not always white noise at rest: air pressure rattles a closed door on its seals (a few mg
+at its modes, the office-day soak's false impacts sat just above a 3.3 mg floor). The detector keeps
+the rest's own background, the mean squared deviation over `BACKGROUND_TAU_S` of the samples that are
+no part of a blow, and the threshold is the larger of the calibrated one and the same chi-square
+quantile of that background (constant false-alarm rate, as a radar's CFAR): a narrowband rattle
+peaks at 1.4 of its rms, far inside the quantile's 6.9, while a knock (80 mg and up) stays far above.
+
 Hits less than `QUIET_S` apart are one impact (a knock is 2-5 blows, a kick rings for a while); the
 event leaves once the leaf has been quiet that long, with the peak deviation as its strength. The
 reference follows the rest slowly (temperature moves the zero-g level by ~0.5 mg/degC) and only
@@ -25,12 +32,16 @@ P_FALSE = 1e-9  # per sample: at 104 Hz, about one false hit in 100 days of a pe
 QUIET_S = 1.0
 REF_TAU_S = 2.0  # the rest reference's time constant
 REF_MIN_S = 0.25  # reference settled this long before hits count (the stillness window)
+# The background's time constant: long beside a rattle's period and a knock's ringing (excluded
+# anyway), short beside how slowly air pressure changes (minutes).
+BACKGROUND_TAU_S = 10.0
+CHI2_3 = chi2_threshold(3, P_FALSE)
 
 
 def noise_threshold_g(acc_var: tuple[float, float, float], acc_lsb_g: float) -> float:
     """Deviation norm (g) that white noise of these variances exceeds with probability `P_FALSE`."""
     var = max(max(acc_var), acc_lsb_g**2 / 12.0)  # quantisation is the floor of what a board resolves
-    return math.sqrt(chi2_threshold(3, P_FALSE) * var)
+    return math.sqrt(CHI2_3 * var)
 
 
 @dataclass
@@ -46,7 +57,11 @@ class _Burst:
 
 class ImpactDetector:
     def __init__(self, threshold_g: float) -> None:
-        self.threshold_g = threshold_g
+        """`threshold_g`: the floor (the calibrated noise's, or the site's `impact_min_g`)."""
+        self.floor_g = threshold_g
+        self.threshold_g = threshold_g  # in force now: the floor or the background's quantile
+        self._floor_var = threshold_g * threshold_g / CHI2_3  # per axis
+        self._background_var = self._floor_var
         self._ref: list[float] | None = None
         self._ref_t0 = 0.0
         self._last_t: float | None = None
@@ -55,6 +70,10 @@ class ImpactDetector:
     def cancel(self) -> None:
         """The leaf opened: what looked like a blow was its start (an opening is its own event)."""
         self._burst, self._ref = None, None
+        self._reset_background()
+
+    def _reset_background(self) -> None:
+        self._background_var, self.threshold_g = self._floor_var, self.floor_g
 
     def gyro_hit(self, t_s: float, t_us: int) -> None:
         """The pipeline's `impact` (a rate step no hand makes) on the armed, closed leaf."""
@@ -92,11 +111,15 @@ class ImpactDetector:
         elif self._burst is not None:
             self._burst.peak_g = max(self._burst.peak_g, dev)  # the ringing after the hit
         elif armed:
-            dt = t_s - (self._last_t if self._last_t is not None else t_s)
-            k = min(1.0, max(dt, 0.0) / REF_TAU_S)
+            dt = max(t_s - (self._last_t if self._last_t is not None else t_s), 0.0)
+            k = min(1.0, dt / REF_TAU_S)
             self._ref = [r + k * (a - r) for r, a in zip(self._ref, acc, strict=True)]
+            if settled:
+                kb = min(1.0, dt / BACKGROUND_TAU_S)
+                self._background_var += kb * (dev * dev / 3.0 - self._background_var)
+                self.threshold_g = math.sqrt(CHI2_3 * max(self._floor_var, self._background_var))
         if not armed and self._burst is None:
-            self._ref = None
+            self._ref = None  # the background stays: a rattled leaf's stillness test flickers
         self._last_t = t_s
         return done
 
