@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from sensors.sim.dynamics import Drive, LeafDynamics
+from sensors.sim.dynamics import ContactEvent, Drive, LeafDynamics
 from sensors.sim.params import LeafParams
 from sensors.sim.people import Person, draw_peak_dps, duration_for_peak, min_jerk
 
@@ -337,16 +337,18 @@ class Driver:
             yield from self._hold(person, push_to, 0.0, True)
         settle = self.steps(1.0)
         deadline = dyn.step_index + self.steps(a.settle_max_s)
+        # The first touch is read as soon as it happened: the contacts kept are bounded, and a leaf
+        # rattled on its seals while it settles fills them within seconds (the impact of a push
+        # closing was reported at the end of a 20 s settle, 20 s after the leaf hit the frame).
+        touch = self._first_touch(start)
         while dyn.step_index < deadline:
             yield Drive(self.steps(0.25))
+            touch = touch or self._first_touch(start)
             last_change = dyn.stuck_changes[-1][0]
             if dyn.stuck and dyn.step_index - last_change >= settle:
                 break
-        touches = [
-            c for c in dyn.contacts if c.step >= start and c.name in ("frame", "strike", "lip", "bolt")
-        ]
-        if touches:
-            first_touch, speed = touches[0].step, abs(touches[0].omega)
+        if touch is not None:
+            first_touch, speed = touch.step, abs(touch.omega)
         else:  # stalled short without touching anything (weak closer)
             first_touch, speed = dyn.stuck_changes[-1][0], 0.0
         self.closings.append(
@@ -360,6 +362,10 @@ class Driver:
                 "how": a.how if leaf.closer is not None else "push",
             }
         )
+
+    def _first_touch(self, since: int) -> ContactEvent | None:
+        return next((c for c in self.dyn.contacts
+                     if c.step >= since and c.name in ("frame", "strike", "lip", "bolt")), None)
 
     def _knock(self, a: Knock) -> Iterator[Drive]:
         dyn, leaf, rng = self.dyn, self.dyn.leaf, self.rng
