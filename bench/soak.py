@@ -396,9 +396,10 @@ def live(hours: float, odr: float, seed: int, speed: float, backlog_s: float) ->
                     truth.poll()
                     with lock:
                         last = angles[-1] if angles else None
-                    if (truth.newest_us >= hi + settle_us and last is not None
-                            and unwrap_before(np.int64(last[0]), truth.board_clock_at(np.array([last[3]]))[0])
-                            >= hi + settle_us):
+                    # (the board's newest t_us now is at or after its clock when the angle came)
+                    newest = np.int64(truth.newest_us)
+                    if (newest >= hi + settle_us and last is not None
+                            and unwrap_before(np.int64(last[0]), newest) >= hi + settle_us):
                         break
                     time.sleep(0.5)
                 truth.poll()
