@@ -514,9 +514,14 @@ def main() -> None:
     only = set(filter(None, args.only.split(",")))
     results: list[FaultResult] = []
     with tempfile.TemporaryDirectory(prefix="faults-") as tmp:
-        todo = [k for k in SERIAL if not only or k in only]
-        if todo:
-            with worker_rig(Path(tmp) / "serial") as rig:
+        # Outages (longer than the swing bridges) leave a resting door `referencing`, with no angle
+        # until a closing: the data faults, which time the angles' recovery, get a rig of their own.
+        for name, group in (("data", ("corruption", "garbage", "t_us")),
+                            ("outage", ("unplug", "stall", "baud"))):
+            todo = [k for k in group if not only or k in only]
+            if not todo:
+                continue
+            with worker_rig(Path(tmp) / name) as rig:
                 for k in todo:
                     fn = SERIAL[k]
                     r = fn(rig, loops=args.loops) if k == "unplug" else fn(rig)
