@@ -101,9 +101,13 @@ def test_each_door_of_a_group_is_its_own_and_a_lost_board_stops_only_its_door(ne
     assert "sensor_offline" not in listen.names("d1") + listen.names("d3")
     group.boards[1].replug()
     listen.event("sensor_online", "d2", after=off["seq"], timeout=15.0)
-    replugged = time.time()
-    listen.wait(lambda: any(a["door"] == "d2" and a["time"] > replugged for a in listen.angles),
-                "d2's angles after the replug")
+    # the outage outlasted the gap a track survives (gateway/pipeline.py): d2 searches for its frame
+    # and publishes no angle until a closing; its samples flow again through the group's reader
+    samples = listen.query(keys.state(SITE, "d2"))[0]["link"]["samples"]
+    deadline = time.monotonic() + 5.0
+    while listen.query(keys.state(SITE, "d2"))[0]["link"]["samples"] <= samples + 52:  # a queryable: polled
+        assert time.monotonic() < deadline, "d2's samples did not flow again after the replug"
+        time.sleep(0.2)
     for d in ("d1", "d2", "d3"):
         (journal,) = listen.query(keys.journal(SITE, d))
         seqs = [e["seq"] for e in journal["events"]]
