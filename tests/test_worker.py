@@ -242,7 +242,12 @@ def test_pty_loss_is_offline_then_online(net: dict[str, Any]) -> None:
     replugged = time.time()
     door.board.replug()
     listen.event("sensor_online", "d1", after=off["seq"], timeout=15.0)
-    listen.wait(lambda: any(a["time"] > replugged for a in listen.angles), "angles after the replug")
+    # Seconds without samples: the leaf may have been moved meanwhile, so its position is unknown
+    # and no angle is published until a closing shows the frame (gateway/pipeline.py `_lost_track`).
+    listen.wait(lambda: any(st.get("online") is True and st.get("referencing") is True
+                            and st.get("position") == "unknown" for st in listen.states[-3:]),
+                "the door searching for its frame after the replug")
+    assert not any(a["time"] > replugged + 0.5 for a in listen.angles)
     door.close()
 
 
