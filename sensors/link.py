@@ -18,13 +18,6 @@ lines), so the thread and the consumer wake once per batch instead of once per l
 then waits up to `batch_s` more; in exchange its processing runs with the batch's others on warm
 caches (docs/performance.md: a worker woken for every sample spent 3-4x the CPU per sample).
 
-Inline mode (`inline=True`): a POSIX port's bytes are read by `read()` itself, on the consumer's
-thread, so a sample costs one wake-up on its way to the estimator instead of two (reader thread,
-then consumer) and no hand-over between threads. The background thread still opens the port, asks
-HELLO, and closes, backs off and reconnects when `read()` meets a failure; other ports (`loop://`,
-`socket://`) and files are read by the thread as always. The worker does not use it: when its loop
-is starved, samples wait in the port and are lost when it overflows (docs/performance.md).
-
 Shared reader (`reader=PortReader(...)`, the worker groups'): one thread reads the POSIX ports of
 many links, with one select over all of them and one batch sleep for all, and wakes its consumer
 once per batch (`PortReader.wait`) instead of once per port: a process serving 8 doors then wakes
@@ -175,7 +168,6 @@ class SerialLink:
         hello_on_connect: bool = True,
         decoder: StreamDecoder | None = None,
         timebase: Timebase | None = None,
-        inline: bool = False,
         batch_s: float = 0.0,
         reader: PortReader | None = None,
     ) -> None:
@@ -192,8 +184,6 @@ class SerialLink:
             )
         if not (isinstance(batch_s, int | float) and 0.0 <= batch_s <= MAX_BATCH_S):
             raise ValueError(f"serial link {port}: batch_s must lie in [0, {MAX_BATCH_S}] s, not {batch_s!r}")
-        if inline and reader is not None:
-            raise ValueError(f"serial link {port}: inline reads and a shared reader exclude each other")
         if file_speed is not None and not file_speed > 0:
             raise ValueError(f"serial link {port}: file_speed must be positive or None, not {file_speed}")
         self.port = port
@@ -209,19 +199,15 @@ class SerialLink:
         self._hello_on_connect = hello_on_connect
         self._stream = BoardStream(decoder, timebase)
         self._is_file = _is_regular_file(port)
-        self._inline = inline
         self._batch_s = float(batch_s)
         self._reader = reader
-        # Inline mode: the open port's (fd, abort pipe) lent to read(), the error read() met, and
-        # how many read() calls are in a select on it (close() waits for them before closing it).
-        self._lent: tuple[int, int] | None = None
+        # Shared reader: the error it met on this link's port (the link's thread reconnects).
         self._lent_error: serial.SerialException | None = None
-        self._lent_readers = 0
 
         # `_cond` guards the queue; `_lock` guards everything health() reads.
         queue_lock = threading.RLock()
         self._cond = threading.Condition(queue_lock)
-        # inline mode: the reader thread waits on this one (same lock), so that read()'s own
+        # a shared reader's link thread waits on this one (same lock), so that read()'s own
         # notifications do not wake it for nothing
         self._lender = threading.Condition(queue_lock)
         self._queue: collections.deque[Message] = collections.deque()
@@ -254,20 +240,14 @@ class SerialLink:
         """Every message received so far, waiting up to `timeout` s for the first one.
 
         Returns [] on timeout, and at once when the link is closed or its recording has ended.
-        Inline mode: the port's bytes are read here, on the caller's thread (one consumer).
         """
-        deadline = time.monotonic() + timeout
         with self._cond:
-            if not self._queue and self._lent is None:
-                self._cond.wait_for(lambda: bool(self._queue) or self._finished() or self._lent is not None,
-                                    timeout)
-            lent = self._lent
+            if not self._queue:
+                self._cond.wait_for(lambda: bool(self._queue) or self._finished(), timeout)
             items = list(self._queue)
             self._queue.clear()
             self._cond.notify_all()  # a file reader may be waiting for room
-        if items or lent is None or self._finished():
-            return items
-        return self._read_lent(*lent, max(0.0, deadline - time.monotonic()))
+        return items
 
     def send(self, data: bytes) -> None:
         """Write host command bytes (e.g. from `encode_command`); thread-safe, bounded by the write timeout.
@@ -328,9 +308,6 @@ class SerialLink:
         self._thread.join(timeout)
         if self._thread.is_alive():
             log.warning("%s: reader thread did not stop within %.1f s; abandoning it", self.port, timeout)
-        with self._cond:  # a read() of the lent port woke on the abort pipe: let it leave first
-            self._lender.notify_all()
-            self._lender.wait_for(lambda: self._lent_readers == 0, timeout)
         self._close_port()
         with self._lock:
             self._state = LinkState.CLOSED
@@ -401,9 +378,6 @@ class SerialLink:
         writes to it) and take whatever has arrived in one read. pyserial's `read(n)` would cost an
         ioctl, a select and a read per piece of a line, and its timeout a wake-up when nothing came;
         this is one wake-up and one read per burst the board sends."""
-        if self._inline:
-            self._lend(fd, abort)
-            return
         if self._reader is not None:
             self._share(fd, abort)
             return
@@ -414,21 +388,6 @@ class SerialLink:
                 self._ingest(data, blocking=False)
                 if batch and _aborted(abort, batch):
                     return
-
-    def _lend(self, fd: int, abort: int) -> None:
-        """Inline mode: the consumer's `read()` reads the port until it fails (raised here, so the
-        failure is handled like the thread's own) or the link is closed."""
-        with self._cond:
-            self._lent = (fd, abort)
-            self._lent_error = None
-            self._cond.notify_all()  # a read() waiting for the port
-            self._lender.wait_for(lambda: self._lent_error is not None or self._stop.is_set())
-            error, self._lent, self._lent_error = self._lent_error, None, None
-            # no read() enters now; one in a select woke on the abort pipe (or failed): it leaves
-            # before the port is closed (its descriptor could be reused by another open)
-            self._lender.wait_for(lambda: self._lent_readers == 0, FD_WAIT_S)
-        if error is not None and not self._stop.is_set():
-            raise error
 
     def _share(self, fd: int, abort: int) -> None:
         """Shared reader: the `PortReader` reads the port until it fails (raised here, so the failure
@@ -453,33 +412,6 @@ class SerialLink:
             if self._lent_error is None:
                 self._lent_error = error
             self._lender.notify_all()
-
-    def _read_lent(self, fd: int, abort: int, timeout: float) -> list[Message]:
-        """Inline mode, on the consumer's thread: messages of what arrives within `timeout` s."""
-        deadline = time.monotonic() + timeout
-        while True:
-            with self._cond:
-                if self._lent != (fd, abort) or self._stop.is_set():
-                    return []
-                self._lent_readers += 1
-            error: serial.SerialException | None = None
-            try:
-                data = _read_fd(fd, abort, max(0.0, deadline - time.monotonic()))
-            except serial.SerialException as exc:
-                data, error = None, exc
-            with self._cond:
-                self._lent_readers -= 1
-                if error is not None and self._lent == (fd, abort) and self._lent_error is None:
-                    self._lent_error = error  # the reader thread closes the port and reconnects
-                    self._lender.notify_all()
-                elif self._lent != (fd, abort) and not self._lent_readers:
-                    self._lender.notify_all()  # the port is being closed: the last reader is out
-            if data:
-                out = self._ingest(data, blocking=False, enqueue=False)
-                if out:
-                    return out
-            if data is None or time.monotonic() >= deadline:
-                return []
 
     def _fail(self, error: str, *, loud: bool) -> None:
         """Record the error and wait out the backoff (interruptible by close())."""

@@ -3,8 +3,12 @@ read() a batch at a time, nothing lost or reordered, and close() does not wait o
 
 from __future__ import annotations
 
+import contextlib
 import os
+import termios
 import time
+import tty
+from collections.abc import Iterator
 
 import pytest
 
@@ -12,7 +16,17 @@ from sensors.link import SerialLink
 from sensors.protocol.ascii import encode_sample
 from sensors.samples import TimedSample
 from tests.test_link import samples, until
-from tests.test_link_inline import pty  # noqa: F401  (fixture)
+
+
+@pytest.fixture
+def pty() -> Iterator[tuple[int, str]]:
+    """A raw pty: (master fd, slave path)."""
+    master, slave = os.openpty()
+    tty.setraw(slave, termios.TCSANOW)
+    yield master, os.ttyname(slave)
+    for fd in (master, slave):
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 BATCH_S = 0.1
 LINE_S = 0.005
@@ -39,7 +53,7 @@ def _stream(master: int, link: SerialLink, count: int) -> tuple[list[list[TimedS
     return reads, span
 
 
-def test_a_batching_link_delivers_every_sample_in_order_a_batch_at_a_time(pty: tuple[int, str]) -> None:  # noqa: F811
+def test_a_batching_link_delivers_every_sample_in_order_a_batch_at_a_time(pty: tuple[int, str]) -> None:
     master, path = pty
     with SerialLink(path, hello_on_connect=False, batch_s=BATCH_S) as link:
         until(lambda: link.health().connected, what="connect")
@@ -52,7 +66,7 @@ def test_a_batching_link_delivers_every_sample_in_order_a_batch_at_a_time(pty: t
     assert max(sizes) >= 0.5 * BATCH_S * 120 / span, (span, sizes)
 
 
-def test_an_unbatched_link_hands_over_lines_as_they_come(pty: tuple[int, str]) -> None:  # noqa: F811
+def test_an_unbatched_link_hands_over_lines_as_they_come(pty: tuple[int, str]) -> None:
     master, path = pty
     with SerialLink(path, hello_on_connect=False) as link:
         until(lambda: link.health().connected, what="connect")
@@ -61,7 +75,7 @@ def test_an_unbatched_link_hands_over_lines_as_they_come(pty: tuple[int, str]) -
     assert len(reads) > span / BATCH_S * 1.5 + 2  # the baseline the test above is set against
 
 
-def test_close_does_not_wait_out_a_batch(pty: tuple[int, str]) -> None:  # noqa: F811
+def test_close_does_not_wait_out_a_batch(pty: tuple[int, str]) -> None:
     master, path = pty
     link = SerialLink(path, hello_on_connect=False, batch_s=0.5)
     until(lambda: link.health().connected, what="connect")

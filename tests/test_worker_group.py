@@ -201,15 +201,6 @@ def test_port_reader_serves_many_links_with_one_wake_up_per_batch(tmp_path: Path
             os.close(slave)
 
 
-def test_a_link_refuses_inline_reads_with_a_shared_reader() -> None:
-    reader = PortReader()
-    try:
-        with pytest.raises(ValueError, match="exclude each other"):
-            SerialLink("loop://", reader=reader, inline=True)
-    finally:
-        reader.close()
-
-
 def test_daemon_runs_groups_and_restarts_a_killed_group_with_its_doors(tmp_path: Path) -> None:
     """`python -m gateway run` with doors_per_worker = 2 and three sim doors: two processes; kill -9
     of one brings both its doors back (calibration reused), the other group's door never stops."""
