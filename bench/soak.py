@@ -274,6 +274,13 @@ class TruthFile:
             self._f.close()
 
 
+def fresh_and_old(events: dict[str, dict[str, Any]], lock: threading.Lock) -> list[dict[str, Any]]:
+    """The events already given their unwrapped board time, taken under the lock (the subscriber's
+    callback adds to the dict meanwhile)."""
+    with lock:
+        return [e for e in events.values() if "_t" in e]
+
+
 def match_closings(impacts: list[int], closed_us: list[int], window_us: int) -> tuple[int, list[int]]:
     """Pair each `closed` event (unwrapped t_us) with the nearest unpaired simulated impact within
     `window_us`; returns (closings paired, the `closed` times paired with none)."""
@@ -422,7 +429,8 @@ def live(hours: float, odr: float, seed: int, speed: float, backlog_s: float) ->
                     ref = truth.board_clock_at(np.array([e["_host"]]))[0]
                     t_ev = e.get("t_us")
                     e["_t"] = int(unwrap_before(np.int64(t_ev), ref) if isinstance(t_ev, int) else ref)
-                mine_ev = [e for e in events.values() if e.get("_hour") is None and e["_t"] < hi]
+                # (an event that arrived since `fresh` was taken waits for the next hour's pass)
+                mine_ev = [e for e in fresh_and_old(events, lock) if e.get("_hour") is None and e["_t"] < hi]
                 for e in mine_ev:
                     e["_hour"] = hour
                 got = [a for a, m in zip(arrived, mine, strict=True) if m]
