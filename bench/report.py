@@ -40,10 +40,8 @@ SECTIONS = (
             "--doors-per-worker 8",
             "Targets on 2 cores: 64 doors at 104 Hz with the workers together <= 50 % of one core, "
             "PSS <= 40 MB per worker, p99 event latency <= 50 ms. Groups of 8 (`doors_per_worker = 8`); "
-            "one process per door is `scale_1`. Boards are prerecorded (docs/performance.md, Scale)."),
-    Section("scale_1", "Scale at 104 Hz, one process per door (`doors_per_worker = 1`, the default)",
-            f"nice -n 5 {PY} bench/scale.py --doors 8,64 --odr 104 --seconds 30 --sse --doors-per-worker 1",
-            "64 one-door processes saturate this machine (they need ~230 % of a core)."),
+            "one process per door (`--doors-per-worker 1`, the default) is in docs/performance.md, Scale. "
+            "Boards are prerecorded."),
     Section("scale_52hz", "Scale at 52 Hz",
             f"nice -n 5 {PY} bench/scale.py --doors 8,32,64 --odr 52 --seconds 30 --sse", ""),
     Section("profile", "Where a worker's CPU goes (cProfile of the main thread, 4 doors at 104 Hz)",
