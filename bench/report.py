@@ -58,10 +58,6 @@ SECTIONS = (
             "About 37 minutes of wall time. The virtual board runs in its own process (`gateway board "
             "--wait-for-host --backlog-s 5 --truth`) and the bench reads its truth; every hour says how "
             "many samples the board streamed, dropped and the link lost."),
-    Section("soak_live_8h", "Soak: the live daemon for 8 simulated hours at 40x (issue 9, item 4)",
-            f"nice -n 10 {PY} bench/soak.py live --hours 8 --speed 40 --odr 52 --seed 7",
-            "About 22 minutes of wall time on this machine (24 hours would take ~65); at 40x the pty "
-            "holds ~0.13 s of host time, so a stalled worker loses samples (counted per hour)."),
     Section("fuzz", "Fuzzing the protocol readers (issue 9, item 5)",
             f"nice -n 10 {PY} bench/fuzz_protocol.py --examples 3000", ""),
 )
