@@ -711,13 +711,17 @@ def worker_main(config_path: str, door_id: str, stop: Any, heartbeat: Any) -> No
     """The supervisor's process target: `heartbeat` is a shared multiprocessing Value('d') (or a
     callable); the worker writes its monotonic clock into it."""
     site = load_config(config_path)
-    door = site.door(door_id)
-    beat: Callable[[], None] | None
-    if heartbeat is None or callable(heartbeat):
-        beat = heartbeat
-    else:
-        def beat() -> None:
-            heartbeat.value = time.monotonic()
-    code = run_worker(site, door, stop=stop, heartbeat=beat)
+    code = run_worker(site, site.door(door_id), stop=stop, heartbeat=heartbeat_writer(heartbeat))
     if code:
         raise SystemExit(code)
+
+
+def heartbeat_writer(heartbeat: Any) -> Callable[[], None] | None:
+    """The beat a process target gets: a callable (or None) as is; a shared Value('d') is written
+    with the monotonic clock."""
+    if heartbeat is None or callable(heartbeat):
+        return heartbeat
+
+    def beat() -> None:
+        heartbeat.value = time.monotonic()
+    return beat

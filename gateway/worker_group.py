@@ -28,7 +28,7 @@ import zenoh
 from gateway import logs
 from gateway.bus import worker_session
 from gateway.config import DoorSpec, SiteConfig, load_config
-from gateway.worker import HEARTBEAT_S, READ_BATCH_S, SESSION_RETRY_S, TICK_S, DoorWorker
+from gateway.worker import HEARTBEAT_S, READ_BATCH_S, SESSION_RETRY_S, TICK_S, DoorWorker, heartbeat_writer
 from sensors.link import PortReader
 
 # A failed door's restart inside its group: the supervisor's policy for a process (gateway/supervisor.py).
@@ -175,13 +175,6 @@ def group_main(config_path: str, door_ids: str, stop: Any, heartbeat: Any) -> No
     """The supervisor's process target for a group: `door_ids` joined by GROUP_SEPARATOR; the
     heartbeat as in gateway/worker.py `worker_main`."""
     site = load_config(config_path)
-    doors = group_doors(site, door_ids)
-    beat: Callable[[], None] | None
-    if heartbeat is None or callable(heartbeat):
-        beat = heartbeat
-    else:
-        def beat() -> None:
-            heartbeat.value = time.monotonic()
-    code = run_group(site, doors, stop=stop, heartbeat=beat)
+    code = run_group(site, group_doors(site, door_ids), stop=stop, heartbeat=heartbeat_writer(heartbeat))
     if code:
         raise SystemExit(code)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -16,8 +16,9 @@ from typing import Any
 import pytest
 
 from gateway.config import SiteConfig, load_config, parse_config
-from gateway.supervisor import ReloadRefused, Supervisor, Timing, plan_reload
+from gateway.supervisor import ReloadRefused, plan_reload
 from tests.test_supervisor import Running, Status, door, pids, running_pid, scripted_worker, site, wait_until
+from tests.test_supervisor import running as supervisor_running  # noqa: F401  (a fixture)
 
 GROUP_TARGET = "tests.test_worker_group_supervisor:scripted_group"
 
@@ -47,20 +48,9 @@ assert scripted_worker  # the single-door target the supervisor keeps for doors_
 
 
 @pytest.fixture
-def running() -> Iterator[Callable[..., Running]]:
-    started: list[Running] = []
-
-    def start(config: SiteConfig) -> Running:
-        r = Running(Supervisor(config, target="tests.test_supervisor:scripted_worker",
-                               group_target=GROUP_TARGET,
-                               timing=Timing(hung_after_s=1.0, startup_grace_s=15.0, stop_timeout_s=2.0)))
-        started.append(r)
-        return r
-
-    yield start
-    for r in started:
-        if r.thread.is_alive():
-            r.stop()
+def running(supervisor_running: Callable[..., Running]) -> Callable[..., Running]:  # noqa: F811
+    """tests/test_supervisor.py's supervisors, with the scripted group target."""
+    return lambda config: supervisor_running(config, group_target=GROUP_TARGET)
 
 
 def grouped(tmp_path: Path, ids: str, per_worker: int = 2) -> SiteConfig:
