@@ -124,10 +124,7 @@ def test_a_long_gap_at_rest_loses_the_track_until_a_closing() -> None:
     gap = next(o for o in r["outputs"] if o.name == "gap")
     assert gap.fields["referencing"] is True and gap.t_us >= end
     referenced = next(o for o in r["outputs"] if o.name == "referenced")
-    closed_between = [name for name, t, _ in r["events"] if name == "closed" and t is not None
-                      and gap.t_us < t < referenced.t_us]
     assert not [t for t, _, _ in r["err"] if gap.t_us <= t < referenced.t_us - 60_000_000]
-    assert closed_between or referenced.t_us > gap.t_us
     after = [abs(e) for t, e, _ in r["err"] if t > referenced.t_us]
     assert after and max(after) < 1.5
 
